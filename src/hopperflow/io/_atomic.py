@@ -1,0 +1,48 @@
+"""Write-then-rename, so that an interrupted write never leaves a half file under the final name."""
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+from ..errors import DataFileError
+
+
+@contextlib.contextmanager
+def atomic_path(path, *, suffix: str | None = None):
+    """Yield a temporary path beside ``path``; on success rename it to ``path``, else delete it.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The final file name.
+    suffix : str, optional
+        Suffix of the temporary name (some writers choose the format by suffix); default the
+        final name's suffix.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> with atomic_path(d / "a.txt") as tmp:
+    ...     _ = tmp.write_text("hello")
+    >>> (d / "a.txt").read_text()
+    'hello'
+    """
+    final = Path(path)
+    parent = final.parent if str(final.parent) else Path(".")
+    if not parent.is_dir():
+        raise DataFileError(f"{final}: output folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise DataFileError(f"{final}: output folder {parent} is not writable")
+    fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=(final.suffix if suffix is None else suffix) + ".part", dir=parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, final)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp_path.unlink()
+        raise
