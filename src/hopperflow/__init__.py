@@ -11,6 +11,11 @@ __version__ = "0.1.0"
 
 from .errors import ConvergenceError, DataFileError, HopperflowError, ParameterError, SchemaError
 from .events import EVENT_COLUMNS, validate_events
+from .io.events import read_events, write_events
+from .model.fourstate import FourStateModel
+from .model.fourstate_fit import ClogTimeGoodnessOfFit, FourStateFit
+from .model.params import LangevinParams
+from .model.presets import load_preset, preset_names
 
 __all__ = [
     "__version__",
@@ -21,4 +26,12 @@ __all__ = [
     "ConvergenceError",
     "EVENT_COLUMNS",
     "validate_events",
+    "read_events",
+    "write_events",
+    "FourStateModel",
+    "FourStateFit",
+    "ClogTimeGoodnessOfFit",
+    "LangevinParams",
+    "load_preset",
+    "preset_names",
 ]

@@ -44,6 +44,11 @@ def main(argv: list[str] | None = None) -> int:
     except HopperflowError as exc:
         click.echo(f"error: {exc}", err=True)
         return _exit(2, argv)
+    except click.UsageError as exc:
+        # one line, like every other input error; `--help` shows the usage
+        hint = f" (see 'hopperflow {exc.ctx.command_path.split(' ', 1)[1]} --help')" if exc.ctx and " " in exc.ctx.command_path else ""
+        click.echo(f"error: {exc.format_message()}{hint}", err=True)
+        return _exit(2, argv)
     except click.exceptions.Exit as exc:
         return _exit(exc.exit_code, argv)
     except click.ClickException as exc:
