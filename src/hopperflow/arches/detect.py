@@ -1,0 +1,502 @@
+"""Find the arch over the outlet in one frame of grain positions.
+
+Two definitions (see ``docs/arches.md`` for the full statement and the edge cases):
+
+``definition="contact"`` (default)
+    The geometric contact chain: grains i, j touch when their centre distance is at most
+    ``(1 + contact_tol) (r_i + r_j)``; a grain rests on a support when its distance to it is at
+    most ``(1 + contact_tol) r_i``.  The arch is the chain of touching grains from a grain resting
+    on the left support to one resting on the right support, no interior grain resting on either,
+    that is *lowest*: the boundary of the empty region above the outlet, so that no grain of any
+    other spanning chain lies between it and the outlet.  It is traced by walking the contact
+    network from the innermost left-support grain (the one whose support point is nearest the
+    outlet) with the outlet's void on the right-hand side: at each grain the next one is the first
+    contact met rotating counter-clockwise from the direction back to the previous grain.
+
+``definition="mutual_stability"``
+    The criterion of Arevalo, Maza & Pugnaloni (PRE 73, 041302, 2006), adapted to a static frame:
+    each grain's two supports are, on each side of its centre, the contact (grain or wall) whose
+    direction is the most downward, kept only if normal forces alone can hold the grain (the
+    contact points bracket its centre horizontally and the centre lies above the line joining
+    them).  Two grains are mutually stable when each is a support of the other; an arch is a chain
+    of mutually stable grains whose end grains are supported by the left and the right support.
+    Of several spanning arches the lowest (smallest area between arch and outlet line) is taken.
+
+The result is an :class:`Arch` with a ``status``: ``'ok'`` or the reason there is no arch
+(``STATUSES``); nothing is ever guessed.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .._validate import real
+from ..errors import ParameterError
+from .geometry import Outlet
+
+__all__ = ["Arch", "ArchFinder", "find_arch", "DEFINITIONS", "STATUSES", "find_arch_allpairs"]
+
+#: The arch definitions :class:`ArchFinder` knows.
+DEFINITIONS: tuple[str, ...] = ("contact", "mutual_stability")
+
+#: Every value the ``status`` of an arch can take.
+STATUSES: tuple[str, ...] = (
+    "ok",                    # an arch was found
+    "no_arch",               # grains near the outlet, but no chain spans it (within search_radius)
+    "no_grains",             # no grain inside the hopper within search_radius of the outlet centre
+    "overlap",               # two grains (or a grain and a support) overlap beyond overlap_tol
+    "nan_position",          # a position or diameter in the frame is NaN / not finite
+    "outlet_outside_field",  # the outlet is not inside the field of grains (wider than it, or off it)
+    "traversal_failed",      # the contact network is not planar enough to trace (tolerance too large)
+)
+
+_TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class Arch:
+    """The arch found in one frame.
+
+    Attributes
+    ----------
+    status : str
+        ``'ok'`` or why there is no arch (one of :data:`STATUSES`).
+    detail : str
+        A one-line explanation (which grains overlap, which side has no support, ...); '' if ok.
+    index : numpy.ndarray of int
+        Row positions, in the arrays given to :meth:`ArchFinder.compute`, of the arch grains in
+        order from left to right (empty unless ok).
+    particles : numpy.ndarray
+        The particle ids of the arch grains, left to right (``index`` if no ids were given).
+    u, v : numpy.ndarray
+        Centres of the arch grains in the outlet frame (length unit; u right, v up from the outlet
+        line).
+    diameter : numpy.ndarray
+        Their diameters (length unit).
+    supports : (str, str)
+        How the end grains rest: ``'floor'``/``'wall'`` (on the flat part of the support) or
+        ``'corner'`` (on the outlet corner itself); ``('', '')`` if no arch.
+    outlet_width : float
+        D, length unit.
+    definition : str
+        The definition used.
+    """
+
+    status: str
+    detail: str = ""
+    index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    particles: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    u: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    v: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    diameter: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    supports: tuple[str, str] = ("", "")
+    outlet_width: float = float("nan")
+    definition: str = "contact"
+
+    @property
+    def ok(self) -> bool:
+        """True when an arch was found."""
+        return self.status == "ok"
+
+    @property
+    def n_grains(self) -> int:
+        """Number of grains in the arch (0 if none)."""
+        return int(self.index.size)
+
+    def features(self) -> dict:
+        """The arch's shape statistics (see :func:`hopperflow.arches.arch_features`)."""
+        from .features import arch_features
+
+        return arch_features(self.u, self.v, self.diameter, outlet_width=self.outlet_width)
+
+
+def _check_tol(name: str, value, upper: float) -> float:
+    value = real(name, value, nonnegative=True)
+    if value >= upper:
+        raise ParameterError(f"parameter {name!r} must be in [0, {upper}), got {value!r}")
+    return value
+
+
+class ArchFinder:
+    """Finds the arch over an outlet, frame after frame (a compute object).
+
+    Parameters
+    ----------
+    outlet : Outlet
+        Outlet position, width D, orientation of y and the supports.
+    definition : {'contact', 'mutual_stability'}
+        Arch definition (module docstring; ``docs/arches.md``).
+    contact_tol : float
+        Relative contact tolerance, in [0, 0.5): grains touch when their centre distance is at most
+        ``(1 + contact_tol)`` times the sum of their radii (a grain touches a support within
+        ``(1 + contact_tol) r``).  It absorbs tracking noise; default 0.05.
+    overlap_tol : float
+        Relative overlap beyond which a frame is rejected with status ``'overlap'``, in [0, 1):
+        two grains closer than ``(1 - overlap_tol)`` times the sum of radii (or a grain closer
+        than ``(1 - overlap_tol) r`` to a support).  Default 0.1.
+    search_radius : float, optional
+        Length unit: only grains whose centres lie within this distance of the outlet centre (and
+        inside the hopper) are considered.  Default ``D/2 + 5 d_max`` with d_max the largest
+        diameter in the frame.  An arch is found whenever one lies entirely within it (the result
+        is then the same as with no limit); a spanning chain that leaves it is reported as
+        ``'no_arch'``.
+
+    Examples
+    --------
+    Three unit disks bridging an outlet of width 1.5 on a flat floor (y up):
+
+    >>> finder = ArchFinder(Outlet(center=(0.0, 0.0), width=1.5, y_up=True))
+    >>> arch = finder.compute([-0.8, 0.0, 0.8], [0.5, 1.1, 0.5], [1.0, 1.0, 1.0])
+    >>> arch.status, arch.particles.tolist()
+    ('ok', [0, 1, 2])
+    """
+
+    def __init__(self, outlet: Outlet, *, definition: str = "contact", contact_tol: float = 0.05,
+                 overlap_tol: float = 0.1, search_radius: float | None = None) -> None:
+        if not isinstance(outlet, Outlet):
+            raise ParameterError(f"parameter 'outlet' must be an Outlet, got {type(outlet).__name__}")
+        if definition not in DEFINITIONS:
+            raise ParameterError(f"parameter 'definition' must be one of {', '.join(DEFINITIONS)}, got {definition!r}")
+        self.outlet = outlet
+        self.definition = definition
+        self.contact_tol = _check_tol("contact_tol", contact_tol, 0.5)
+        self.overlap_tol = _check_tol("overlap_tol", overlap_tol, 1.0)
+        self.search_radius = None if search_radius is None else real("search_radius", search_radius, positive=True)
+        self._arch: Arch | None = None
+
+    def __repr__(self) -> str:
+        return (f"ArchFinder(outlet={self.outlet!r}, definition={self.definition!r}, "
+                f"contact_tol={self.contact_tol}, overlap_tol={self.overlap_tol}, "
+                f"search_radius={self.search_radius})")
+
+    @property
+    def arch(self) -> Arch:
+        """The arch of the last :meth:`compute` call."""
+        if self._arch is None:
+            raise AttributeError("no arch computed yet: call compute() first")
+        return self._arch
+
+    def compute(self, x, y, diameter, particle=None) -> Arch:
+        """Find the arch in one frame.
+
+        Parameters
+        ----------
+        x, y : array_like of float
+            Grain centres in the input coordinates (length unit).
+        diameter : array_like of float
+            Grain diameters (length unit, > 0).
+        particle : array_like, optional
+            Particle ids, reported in :attr:`Arch.particles`; default the row positions.
+
+        Returns
+        -------
+        Arch
+            Also kept as :attr:`arch`.
+        """
+        x = np.asarray(x, float).ravel()
+        y = np.asarray(y, float).ravel()
+        d = np.asarray(diameter, float).ravel()
+        if not (x.size == y.size == d.size):
+            raise ParameterError(f"x, y and diameter must have the same length, got {x.size}, {y.size}, {d.size}")
+        ids = np.arange(x.size) if particle is None else np.asarray(particle).ravel()
+        if ids.size != x.size:
+            raise ParameterError(f"particle must have the same length as x, got {ids.size} and {x.size}")
+        self._arch = _find(x, y, d, ids, self.outlet, self.definition, self.contact_tol, self.overlap_tol,
+                           self.search_radius, local=True)
+        return self._arch
+
+
+def find_arch(x, y, diameter, outlet: Outlet, *, particle=None, definition: str = "contact",
+              contact_tol: float = 0.05, overlap_tol: float = 0.1, search_radius: float | None = None) -> Arch:
+    """Find the arch over ``outlet`` in one frame (functional form of :class:`ArchFinder`).
+
+    Parameters are those of :class:`ArchFinder` and :meth:`ArchFinder.compute`.
+
+    Examples
+    --------
+    >>> arch = find_arch([-0.8, 0.0, 0.8], [0.5, 1.1, 0.5], [1.0, 1.0, 1.0],
+    ...                  Outlet(center=(0.0, 0.0), width=1.5, y_up=True))
+    >>> arch.n_grains, arch.supports
+    (3, ('floor', 'floor'))
+    """
+    finder = ArchFinder(outlet, definition=definition, contact_tol=contact_tol, overlap_tol=overlap_tol,
+                        search_radius=search_radius)
+    return finder.compute(x, y, diameter, particle)
+
+
+def find_arch_allpairs(x, y, diameter, outlet: Outlet, *, particle=None, definition: str = "contact",
+                       contact_tol: float = 0.05, overlap_tol: float = 0.1) -> Arch:
+    """Reference implementation: every pair of grains in the frame, no search radius, no tree.
+
+    The plain O(N^2) version the benchmark and the tests compare :class:`ArchFinder` with; it
+    finds the same arch whenever the fast one finds one within its search radius.
+    """
+    finder = ArchFinder(outlet, definition=definition, contact_tol=contact_tol, overlap_tol=overlap_tol)
+    x = np.asarray(x, float).ravel()
+    y = np.asarray(y, float).ravel()
+    d = np.asarray(diameter, float).ravel()
+    ids = np.arange(x.size) if particle is None else np.asarray(particle).ravel()
+    return _find(x, y, d, ids, finder.outlet, finder.definition, finder.contact_tol, finder.overlap_tol,
+                 None, local=False)
+
+
+# -------------------------------------------------------------------------------------------
+# the work
+# -------------------------------------------------------------------------------------------
+def _fail(status: str, detail: str, outlet: Outlet, definition: str) -> Arch:
+    return Arch(status=status, detail=detail, outlet_width=outlet.width, definition=definition)
+
+
+def _find(x, y, d, ids, outlet: Outlet, definition: str, ctol: float, otol: float,
+          search_radius, *, local: bool) -> Arch:
+    n_all = x.size
+    if n_all == 0:
+        return _fail("no_grains", "the frame has no grains", outlet, definition)
+    finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(d)
+    if not finite.all():
+        k = int(np.flatnonzero(~finite)[0])
+        return _fail("nan_position", f"particle {ids[k]} has a NaN or infinite position or diameter",
+                     outlet, definition)
+    if (d <= 0).any():
+        k = int(np.flatnonzero(d <= 0)[0])
+        raise ParameterError(f"particle {ids[k]}: diameter must be > 0, got {d[k]!r}")
+    r_all = 0.5 * d
+    u_all, v_all = outlet.to_outlet_frame(x, y)
+    h = outlet.half_width
+    # the field of grains must cover the outlet
+    if u_all.min() - r_all.max() > -h or u_all.max() + r_all.max() < h:
+        return _fail("outlet_outside_field",
+                     f"the grains span u in [{u_all.min():.4g}, {u_all.max():.4g}] about the outlet centre, "
+                     f"which does not cover the outlet [-{h:.4g}, {h:.4g}]", outlet, definition)
+    sel = outlet.inside(u_all, v_all)
+    if local:
+        radius = search_radius if search_radius is not None else h + 5.0 * float(d.max())
+        sel &= u_all * u_all + v_all * v_all <= radius * radius
+    idx = np.flatnonzero(sel)
+    if idx.size == 0:
+        return _fail("no_grains", "no grain inside the hopper near the outlet", outlet, definition)
+    u = u_all[idx]
+    v = v_all[idx]
+    r = r_all[idx]
+    n = idx.size
+
+    # contacts
+    if local:
+        pairs = cKDTree(np.column_stack([u, v])).query_pairs((1.0 + ctol) * 2.0 * float(r.max()),
+                                                             output_type="ndarray")
+        i, j = (pairs[:, 0], pairs[:, 1]) if pairs.size else (np.zeros(0, np.int64), np.zeros(0, np.int64))
+        dist = np.hypot(u[i] - u[j], v[i] - v[j])
+    else:
+        du = u[:, None] - u[None, :]
+        dv = v[:, None] - v[None, :]
+        dd = np.hypot(du, dv)
+        i, j = np.triu_indices(n, 1)
+        dist = dd[i, j]
+    rsum = r[i] + r[j]
+    bad = dist < (1.0 - otol) * rsum
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        return _fail("overlap", f"particles {ids[idx[i[k]]]} and {ids[idx[j[k]]]} overlap by "
+                     f"{100 * (1 - dist[k] / rsum[k]):.3g}% of the sum of their radii "
+                     f"(more than overlap_tol={otol})", outlet, definition)
+    touch = dist <= (1.0 + ctol) * rsum
+    i = i[touch]
+    j = j[touch]
+
+    # supports
+    sup = {}
+    for side in (-1, 1):
+        sd, fu, fv, t = outlet.support_distance(u, v, side)
+        bad = sd < (1.0 - otol) * r
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            name = "left" if side < 0 else "right"
+            return _fail("overlap", f"particle {ids[idx[k]]} penetrates the {name} support by "
+                         f"{100 * (1 - sd[k] / r[k]):.3g}% of its radius (more than overlap_tol={otol})",
+                         outlet, definition)
+        on = sd <= (1.0 + ctol) * r
+        sup[side] = (on, fu, fv, t)
+
+    left_on, right_on = sup[-1][0], sup[1][0]
+    if not left_on.any() or not right_on.any():
+        which = "left" if not left_on.any() else "right"
+        return _fail("no_arch", f"no grain rests on the {which} support near the outlet", outlet, definition)
+
+    nbrs: list[list[int]] = [[] for _ in range(n)]
+    for a, b in zip(i.tolist(), j.tolist()):
+        nbrs[a].append(b)
+        nbrs[b].append(a)
+
+    if definition == "contact":
+        chain, status, detail = _contact_chain(u, v, nbrs, sup)
+    else:
+        chain, status, detail = _mutual_stability_chain(u, v, r, nbrs, sup)
+    if status != "ok":
+        return _fail(status, detail, outlet, definition)
+
+    chain = np.asarray(chain, np.int64)
+    kinds = []
+    wall = "floor" if outlet.wall_angle == 0 else "wall"
+    for end, side in ((chain[0], -1), (chain[-1], 1)):
+        kinds.append("corner" if sup[side][3][end] <= 0 else wall)
+    rows = idx[chain]
+    return Arch(status="ok", index=rows, particles=ids[rows], u=u[chain], v=v[chain], diameter=d[rows],
+                supports=(kinds[0], kinds[1]), outlet_width=outlet.width, definition=definition)
+
+
+def _components(n: int, nbrs) -> np.ndarray:
+    comp = np.full(n, -1, np.int64)
+    c = 0
+    for s in range(n):
+        if comp[s] >= 0:
+            continue
+        stack = [s]
+        comp[s] = c
+        while stack:
+            a = stack.pop()
+            for b in nbrs[a]:
+                if comp[b] < 0:
+                    comp[b] = c
+                    stack.append(b)
+        c += 1
+    return comp
+
+
+def _contact_chain(u, v, nbrs, sup):
+    n = u.size
+    left_on, lfu, lfv, lt = sup[-1]
+    right_on = sup[1][0]
+    comp = _components(n, nbrs)
+    spanning = np.intersect1d(comp[left_on], comp[right_on])
+    if spanning.size == 0:
+        return None, "no_arch", "no chain of touching grains connects the two supports"
+    cand = np.flatnonzero(left_on & np.isin(comp, spanning))
+    # innermost left-support grain: smallest position along the support (<= 0: on the corner),
+    # ties broken by the lower centre
+    order = np.lexsort((v[cand], lt[cand]))
+    start = int(cand[order[0]])
+    is_left = left_on.tolist()
+    is_right = right_on.tolist()
+    if is_right[start]:
+        return [start], "ok", ""
+    uu = u.tolist()
+    vv = v.tolist()
+    # the direction back to the support the start grain rests on
+    back = math.atan2(lfv[start] - vv[start], lfu[start] - uu[start])
+    path = [start]
+    pos = {start: 0}
+    prev = -1
+    cur = start
+    max_steps = 4 * sum(len(b) for b in nbrs) + 8
+    for _ in range(max_steps):
+        best = -1
+        best_delta = 10.0
+        for b in nbrs[cur]:
+            delta = (math.atan2(vv[b] - vv[cur], uu[b] - uu[cur]) - back) % _TWO_PI
+            if b == prev or delta < 1e-12:
+                delta = _TWO_PI if b == prev else delta + _TWO_PI
+            if delta < best_delta:
+                best_delta = delta
+                best = b
+        if best < 0:  # an isolated start grain cannot be in a spanning component
+            break
+        prev, cur = cur, best
+        back = math.atan2(vv[prev] - vv[cur], uu[prev] - uu[cur])
+        if is_left[cur]:
+            if is_right[cur]:
+                return [cur], "ok", ""
+            path = [cur]
+            pos = {cur: 0}
+            continue
+        if cur in pos:  # came back round a dangling branch: cut the loop
+            k = pos[cur]
+            for g in path[k + 1:]:
+                del pos[g]
+            del path[k + 1:]
+        else:
+            pos[cur] = len(path)
+            path.append(cur)
+        if is_right[cur]:
+            return path, "ok", ""
+    return None, "traversal_failed", ("could not trace the lowest chain (the contact network is not planar; "
+                                      "reduce contact_tol)")
+
+
+def _mutual_stability_chain(u, v, r, nbrs, sup):
+    n = u.size
+    LEFT, RIGHT = -1, -2  # support ids
+    left_on, lfu, lfv, _ = sup[-1]
+    right_on, rfu, rfv, _ = sup[1]
+    s_left = np.full(n, -3, np.int64)
+    s_right = np.full(n, -3, np.int64)
+    alive = np.ones(n, bool)
+    # a grain that normal forces cannot hold is removed and bears no load; repeat until none is
+    changed = True
+    while changed:
+        changed = False
+        for a in range(n):
+            if not alive[a]:
+                continue
+            ua, va = u[a], v[a]
+            cont = []  # (id, contact point u, contact point v)
+            for b in nbrs[a]:
+                if alive[b]:
+                    w = r[a] / (r[a] + r[b])
+                    cont.append((b, ua + w * (u[b] - ua), va + w * (v[b] - va)))
+            if left_on[a]:
+                cont.append((LEFT, lfu[a], lfv[a]))
+            if right_on[a]:
+                cont.append((RIGHT, rfu[a], rfv[a]))
+            best = {-1: None, 1: None}
+            for cid, cu, cv in cont:
+                du, dv = cu - ua, cv - va
+                if cid == LEFT or cid == RIGHT:
+                    side = -1 if cid == LEFT else 1  # a support acts on its own side (a floor: straight down)
+                elif du == 0.0:
+                    continue
+                else:
+                    side = -1 if du < 0 else 1
+                down = dv / math.hypot(du, dv)  # sine of the contact direction: -1 straight down
+                if best[side] is None or down < best[side][0]:
+                    best[side] = (down, cid, cu, cv)
+            stable = best[-1] is not None and best[1] is not None
+            if stable:
+                _, lid, lu, lv = best[-1]
+                _, rid, ru, rv = best[1]
+                # normal forces alone hold the grain: its centre lies above the line through the contacts
+                stable = (ua - lu) * (va - rv) - (va - lv) * (ua - ru) > 0
+            if stable:
+                s_left[a] = lid
+                s_right[a] = rid
+            else:
+                alive[a] = False
+                s_left[a] = s_right[a] = -3
+                changed = True
+    cands = []
+    for a in np.flatnonzero(s_left == LEFT):
+        chain = [int(a)]
+        cur = int(a)
+        seen = {cur}
+        while True:
+            nxt = int(s_right[cur])
+            if nxt == RIGHT:
+                cands.append(chain)
+                break
+            if nxt < 0 or nxt in seen or s_left[nxt] != cur:
+                break
+            chain.append(nxt)
+            seen.add(nxt)
+            cur = nxt
+    if not cands:
+        return None, "no_arch", "no chain of mutually stable grains connects the two supports"
+
+    def area(ch):
+        uc = np.concatenate([[lfu[ch[0]]], u[ch], [rfu[ch[-1]]]])
+        vc = np.concatenate([[lfv[ch[0]]], v[ch], [rfv[ch[-1]]]])
+        return 0.5 * float(np.sum((uc[1:] - uc[:-1]) * (vc[1:] + vc[:-1])))
+
+    best = min(cands, key=area)
+    return best, "ok", ""

@@ -1,0 +1,265 @@
+"""Read, validate and write zero-flow snapshot tables (the input of the arch analysis).
+
+A snapshot table holds, for each zero-flow event (a pause or a clog), the grain positions of one
+or more frames, one row per grain and frame::
+
+    event_id        int    which stop
+    frame           int    camera frame (the first frame of an event is the frame at its start)
+    particle        int    grain id (trackpy's ``particle``)
+    x, y            float  grain centre, length unit of the data (image coordinates, y down,
+                           unless the analysis is told ``y_up``); NaN allowed (a lost track:
+                           the arch analysis reports the frame with status 'nan_position')
+    diameter        float  length unit, > 0 (NaN allowed as for x, y)
+
+and, optionally, constant within an event,
+
+    outcome         str    'pause' (the flow restarted by itself) or 'clog' (permanent); empty or
+                           missing = unknown
+    pause_duration  float  s, >= 0, how long a pause lasted (NaN for clogs or unknown)
+
+Any further column is kept.  Files: CSV, Parquet, or HDF5 (a pandas/PyTables store, including
+trackpy's stores with one node per frame, or a plain HDF5 file with one dataset per column).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..errors import DataFileError, SchemaError
+from ._atomic import atomic_path
+
+__all__ = ["SNAPSHOT_COLUMNS", "OUTCOMES", "read_snapshots", "validate_snapshots", "write_snapshots"]
+
+#: Required columns of a snapshot table, in order.
+SNAPSHOT_COLUMNS: tuple[str, ...] = ("event_id", "frame", "particle", "x", "y", "diameter")
+#: Allowed values of the optional ``outcome`` column.
+OUTCOMES: tuple[str, ...] = ("pause", "clog")
+
+_PARQUET = {".parquet", ".pq"}
+_CSV = {".csv", ".txt"}
+_HDF = {".h5", ".hdf5", ".hdf"}
+
+
+def _row(df: pd.DataFrame, pos: int) -> str:
+    parts = [f"{k}={df[k].iloc[pos]}" for k in ("event_id", "frame", "particle") if k in df.columns]
+    return f"row {pos}" + (f" ({', '.join(parts)})" if parts else "")
+
+
+def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") -> pd.DataFrame:
+    """Check a snapshot table and return it in canonical form.
+
+    Canonical form: the required columns first (integer ids, float positions), ``outcome`` as
+    'pause' / 'clog' / None (all None when the column is missing), ``pause_duration`` as float
+    (all NaN when missing), then any other column; rows sorted by ``event_id, frame, particle``.
+
+    Parameters
+    ----------
+    snapshots : pandas.DataFrame
+        The table (module docstring for the schema).
+    source : str
+        Name used in error messages (a file name).
+
+    Returns
+    -------
+    pandas.DataFrame
+        A validated copy.
+
+    Raises
+    ------
+    SchemaError
+        Naming the source, the column and the first offending row.
+
+    Examples
+    --------
+    >>> df = pd.DataFrame({"event_id": [0, 0], "frame": [5, 5], "particle": [1, 2],
+    ...                    "x": [0.0, 1.0], "y": [0.0, 0.0], "diameter": [1.0, 1.0],
+    ...                    "outcome": ["clog", "clog"]})
+    >>> validate_snapshots(df)["outcome"].tolist()
+    ['clog', 'clog']
+    """
+    if not isinstance(snapshots, pd.DataFrame):
+        raise SchemaError(f"{source}: expected a pandas DataFrame, got {type(snapshots).__name__}")
+    df = snapshots
+    # trackpy often keeps 'frame' as an index level as well: lift a level that is not also a column
+    lift = [name for name in df.index.names if name in SNAPSHOT_COLUMNS and name not in df.columns]
+    if lift:
+        df = df.reset_index(level=lift)
+    missing = [c for c in SNAPSHOT_COLUMNS if c not in df.columns]
+    if missing:
+        raise SchemaError(f"{source}: missing column(s) {', '.join(missing)}; a snapshot table needs "
+                          f"{', '.join(SNAPSHOT_COLUMNS)}")
+    df = df.reset_index(drop=True).copy()
+    for col in ("event_id", "frame", "particle"):
+        raw = df[col]
+        vals = pd.to_numeric(raw, errors="coerce").to_numpy(float)
+        bad = ~np.isfinite(vals) | (vals != np.round(vals))
+        if bad.any():
+            pos = int(np.flatnonzero(bad)[0])
+            raise SchemaError(f"{source}: {_row(df, pos)}: column {col!r} must be an integer, got {raw.iloc[pos]!r}")
+        df[col] = vals.astype(np.int64)
+    for col in ("x", "y", "diameter"):
+        raw = df[col]
+        vals = pd.to_numeric(raw, errors="coerce").to_numpy(float)
+        bad = np.isnan(vals) & raw.notna().to_numpy()
+        if bad.any():
+            pos = int(np.flatnonzero(bad)[0])
+            raise SchemaError(f"{source}: {_row(df, pos)}: column {col!r} must be a number, got {raw.iloc[pos]!r}")
+        df[col] = vals
+    dia = df["diameter"].to_numpy()
+    bad = dia <= 0
+    if bad.any():
+        pos = int(np.flatnonzero(bad)[0])
+        raise SchemaError(f"{source}: {_row(df, pos)}: column 'diameter' must be > 0, got {dia[pos]!r}")
+
+    if "outcome" in df.columns:
+        raw = df["outcome"]
+        text = raw.astype(object).where(raw.notna(), None)
+        text = text.map(lambda s: None if s is None or (isinstance(s, str) and s.strip() == "") else str(s).strip().lower())
+        bad = ~text.isin(list(OUTCOMES)).to_numpy() & text.notna().to_numpy()
+        if bad.any():
+            pos = int(np.flatnonzero(bad)[0])
+            raise SchemaError(f"{source}: {_row(df, pos)}: column 'outcome' must be 'pause' or 'clog' (or empty "
+                              f"for unknown), got {raw.iloc[pos]!r}")
+        df["outcome"] = text.to_numpy(dtype=object)
+    else:
+        df["outcome"] = np.full(len(df), None, dtype=object)
+    if "pause_duration" in df.columns:
+        raw = df["pause_duration"]
+        vals = pd.to_numeric(raw, errors="coerce").to_numpy(float)
+        bad = (np.isnan(vals) & raw.notna().to_numpy()) | (vals < 0) | np.isinf(vals)
+        if bad.any():
+            pos = int(np.flatnonzero(bad)[0])
+            raise SchemaError(f"{source}: {_row(df, pos)}: column 'pause_duration' must be a finite number "
+                              f">= 0 s or empty, got {raw.iloc[pos]!r}")
+        df["pause_duration"] = vals
+    else:
+        df["pause_duration"] = np.full(len(df), np.nan)
+
+    df = df.sort_values(["event_id", "frame", "particle"], kind="stable").reset_index(drop=True)
+    key = df[["event_id", "frame", "particle"]].to_numpy()
+    dup = np.zeros(len(df), bool)
+    if len(df) > 1:
+        dup[1:] = (key[1:] == key[:-1]).all(axis=1)
+    if dup.any():
+        pos = int(np.flatnonzero(dup)[0])
+        raise SchemaError(f"{source}: {_row(df, pos)}: duplicate (event_id, frame, particle); each grain "
+                          "appears once per frame")
+    ev = df["event_id"].to_numpy()
+    first = np.ones(len(df), bool)
+    if len(df) > 1:
+        first[1:] = ev[1:] != ev[:-1]
+    for col in ("outcome", "pause_duration"):
+        vals = df[col].to_numpy()
+        start = np.maximum.accumulate(np.where(first, np.arange(len(df)), 0))
+        ref = vals[start]
+        if col == "outcome":
+            differ = np.array([a != b for a, b in zip(vals, ref)], bool) if len(df) else np.zeros(0, bool)
+        else:
+            differ = ~((vals == ref) | (np.isnan(vals) & np.isnan(ref)))
+        if differ.any():
+            pos = int(np.flatnonzero(differ)[0])
+            raise SchemaError(f"{source}: {_row(df, pos)}: column {col!r} must be the same for every row of an "
+                              f"event (got {vals[pos]!r}, the event's first row has {ref[pos]!r})")
+    cols = list(SNAPSHOT_COLUMNS) + ["outcome", "pause_duration"]
+    cols += [c for c in df.columns if c not in cols]
+    return df[cols]
+
+
+def _read_hdf(path: Path, key: str | None) -> pd.DataFrame:
+    try:
+        with pd.HDFStore(path, mode="r") as store:
+            keys = store.keys()
+            if key is not None:
+                if ("/" + key.lstrip("/")) not in keys:
+                    raise DataFileError(f"{path}: no node {key!r} in the HDF5 store (nodes: {', '.join(keys[:10])})")
+                return store[key]
+            if len(keys) == 1:
+                return store[keys[0]]
+            if keys:
+                # trackpy's PandasHDFStore: one node per frame
+                return pd.concat([store[k] for k in keys], ignore_index=True)
+    except DataFileError:
+        raise
+    except Exception:  # not a PyTables store: try plain datasets, one per column
+        pass
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            group = f[key] if key is not None else f
+            cols = {name: np.asarray(ds[()]) for name, ds in group.items() if isinstance(ds, h5py.Dataset)}
+    except KeyError:
+        raise DataFileError(f"{path}: no group {key!r} in the HDF5 file") from None
+    except OSError as exc:
+        raise DataFileError(f"{path}: not a readable HDF5 file ({exc})".splitlines()[0]) from None
+    if not cols:
+        raise DataFileError(f"{path}: the HDF5 file holds no table and no column datasets")
+    lengths = {v.shape[0] if v.ndim else 1 for v in cols.values()}
+    if len(lengths) != 1:
+        raise DataFileError(f"{path}: the HDF5 column datasets have different lengths {sorted(lengths)}")
+    return pd.DataFrame({k: (v.astype(str) if v.dtype.kind == "S" else v) for k, v in cols.items()})
+
+
+def read_snapshots(path, *, key: str | None = None) -> pd.DataFrame:
+    """Read a snapshot table from CSV, Parquet or HDF5 and validate it.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file; its suffix picks the format (``.csv``, ``.parquet``/``.pq``, ``.h5``/``.hdf5``).
+    key : str, optional
+        HDF5 only: the node (pandas store) or group (plain HDF5) holding the table.
+
+    Returns
+    -------
+    pandas.DataFrame
+        The validated table (:func:`validate_snapshots`).
+
+    Raises
+    ------
+    DataFileError
+        The file is missing, of an unknown kind, or unreadable (named).
+    SchemaError
+        A column is missing or a row is invalid (file, column and row named).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataFileError(f"{path}: no such file")
+    suffix = path.suffix.lower()
+    try:
+        if suffix in _PARQUET:
+            df = pd.read_parquet(path)
+        elif suffix in _CSV:
+            df = pd.read_csv(path)
+        elif suffix in _HDF:
+            df = _read_hdf(path, key)
+        else:
+            raise DataFileError(f"{path}: unknown snapshot format {path.suffix!r} (use .csv, .parquet or .h5)")
+    except (DataFileError, SchemaError):
+        raise
+    except Exception as exc:  # the readers raise many types for a file that is not a table
+        raise DataFileError(f"{path}: not a readable snapshot table ({type(exc).__name__}: {exc})".splitlines()[0]) from None
+    return validate_snapshots(df, source=str(path))
+
+
+def write_snapshots(snapshots: pd.DataFrame, path) -> Path:
+    """Validate a snapshot table and write it atomically (``.parquet`` or ``.csv``).
+
+    Returns
+    -------
+    pathlib.Path
+        The path written.
+    """
+    path = Path(path)
+    df = validate_snapshots(snapshots, source="snapshots")
+    suffix = path.suffix.lower()
+    if suffix not in _PARQUET | {".csv"}:
+        raise DataFileError(f"{path}: unknown snapshot format {path.suffix!r} (use .parquet or .csv)")
+    with atomic_path(path) as tmp:
+        if suffix == ".csv":
+            df.to_csv(tmp, index=False)
+        else:
+            df.to_parquet(tmp, index=False)
+    return path
