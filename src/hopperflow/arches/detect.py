@@ -390,7 +390,7 @@ def _contact_chain(u, v, nbrs, sup):
     pos = {start: 0}
     prev = -1
     cur = start
-    max_steps = 4 * sum(len(b) for b in nbrs) + 8
+    max_steps = 12 * n + 8  # a face walk crosses each directed contact once; planar: <= 6n of them
     for _ in range(max_steps):
         best = -1
         best_delta = 10.0

@@ -1,0 +1,319 @@
+"""Arch detection on constructed configurations whose answer is known exactly.
+
+Every configuration is built from bond angles: grain k+1 touches grain k at distance
+(d_k + d_{k+1})/2 in the direction phi_k above the horizontal, in the outlet frame (u right,
+v up, origin at the outlet centre), so the contacts, the supports and the angles theta_k =
+180 - (phi_{k-1} - phi_k) are known by construction.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hopperflow.arches import Outlet, ArchFinder, find_arch, find_arch_allpairs, find_arches
+from hopperflow.arches.synthetic import synthetic_snapshots
+from hopperflow.errors import ParameterError
+
+S3 = math.sqrt(3.0)
+
+
+def chain(start, bonds_deg, d=1.0):
+    """Centres of a chain of equal disks of diameter d from ``start`` along the bond angles."""
+    p = [np.asarray(start, float)]
+    for b in bonds_deg:
+        a = math.radians(b)
+        p.append(p[-1] + d * np.array([math.cos(a), math.sin(a)]))
+    return np.array(p)
+
+
+def arch_of(points, width, *, d=1.0, definition="contact", wall_angle=0.0, **kw):
+    points = np.asarray(points, float)
+    o = Outlet(center=(0.0, 0.0), width=width, y_up=True, wall_angle=wall_angle)
+    return find_arch(points[:, 0], points[:, 1], np.full(len(points), d), o, definition=definition, **kw)
+
+
+# the symmetric 5-grain arch: bonds 60, 30, -30, -60 degrees, unit disks, on the floor at u = -+1.366
+SYM = chain((-(0.5 + S3 / 2), 0.5), [60, 30, -30, -60])
+SYM_D = 2.5
+
+
+@pytest.mark.parametrize("definition", ["contact", "mutual_stability"])
+def test_symmetric_arch_exact_features(definition):
+    arch = arch_of(SYM, SYM_D, definition=definition)
+    assert arch.status == "ok"
+    assert arch.particles.tolist() == [0, 1, 2, 3, 4]
+    assert arch.supports == ("floor", "floor")
+    f = arch.features()
+    assert f["n_grains"] == 5
+    assert f["width"] == pytest.approx(1 + S3, abs=1e-12)
+    assert f["height"] == pytest.approx(0.5 + S3 / 2, abs=1e-12)  # apex centre 1.866 above end centres 0.5
+    assert f["apex_height"] == pytest.approx(1.0 + S3 / 2, abs=1e-12)
+    np.testing.assert_allclose(f["angles"], [150.0, 120.0, 150.0], atol=1e-9)
+    assert f["angle_min"] == pytest.approx(120.0)
+    assert f["angle_max"] == pytest.approx(150.0)
+    assert f["angle_std"] == pytest.approx(math.sqrt(200.0))  # population std of 150, 120, 150
+    assert f["n_defects"] == 0
+    assert f["asymmetry"] == pytest.approx(0.0, abs=1e-12)
+    assert f["aspect_ratio"] == pytest.approx((0.5 + S3 / 2) / (1 + S3))
+    assert f["span_over_d"] == pytest.approx((1 + S3) / SYM_D)
+    assert f["max_angle_position"] == 1
+
+
+def test_image_coordinates_and_ids():
+    """The same arch in image coordinates (y down) about an offset outlet, with arbitrary ids."""
+    cx, cy = 250.0, 400.0
+    x = SYM[:, 0] + cx
+    y = cy - SYM[:, 1]
+    ids = np.array([71, 12, 99, 5, 40])
+    perm = np.array([3, 0, 4, 1, 2])
+    o = Outlet(center=(cx, cy), width=SYM_D)  # y_up False by default
+    arch = ArchFinder(o).compute(x[perm], y[perm], np.ones(5), ids[perm])
+    assert arch.particles.tolist() == ids.tolist()
+    np.testing.assert_allclose(arch.u, SYM[:, 0], atol=1e-12)
+    np.testing.assert_allclose(arch.v, SYM[:, 1], atol=1e-12)
+    # the same frame read with the wrong orientation holds no arch: everything is below the floor
+    flipped = ArchFinder(Outlet(center=(cx, cy), width=SYM_D, y_up=True)).compute(x, y, np.ones(5))
+    assert flipped.status == "no_grains"
+
+
+def test_bulk_above_does_not_change_the_arch():
+    """A second layer resting on the arch forms other spanning chains; the lowest one is kept."""
+    # grains nested in the arch's upper grooves and one more row: each touches two arch grains
+    top = []
+    for a, b in [(0, 1), (1, 2), (2, 3), (3, 4)]:
+        p, q = SYM[a], SYM[b]
+        mid = 0.5 * (p + q)
+        n = np.array([-(q - p)[1], (q - p)[0]])
+        n /= np.linalg.norm(n)
+        top.append(mid + n * S3 / 2)  # the third corner of the equilateral triangle, above the bond
+    pts = np.vstack([SYM, top])
+    arch = arch_of(pts, SYM_D)
+    assert arch.particles.tolist() == [0, 1, 2, 3, 4]
+    ms = arch_of(pts, SYM_D, definition="mutual_stability")
+    assert ms.particles.tolist() == [0, 1, 2, 3, 4]
+
+
+def test_grain_resting_on_the_outlet_corner():
+    """The left end grain sits on the corner itself (centre over the outlet); a floor grain beside it."""
+    h = 1.4
+    p0 = np.array([-h + 0.25, 0.25 * S3])  # touches the corner (-h, 0) at 60 degrees, radius 0.5
+    # bonds 40, 0 degrees, then the last one chosen so that the end grain rests on the floor (v = 0.5)
+    dv = 0.5 - p0[1] - math.sin(math.radians(40))
+    last = math.degrees(math.asin(dv))
+    pts = chain(p0, [40, 0, last])
+    assert pts[-1, 0] > h and pts[-1, 1] == pytest.approx(0.5)
+    # a floor grain just left of the corner, touching the corner grain
+    du = math.sqrt(1.0 - (0.5 - p0[1]) ** 2)
+    floor_grain = np.array([p0[0] - du, 0.5])
+    allpts = np.vstack([pts, floor_grain])
+    for definition in ("contact", "mutual_stability"):
+        arch = arch_of(allpts, 2 * h, definition=definition)
+        assert arch.status == "ok", definition
+        assert arch.particles.tolist() == [0, 1, 2, 3], definition
+        assert arch.supports == ("corner", "floor"), definition
+        np.testing.assert_allclose(arch.features()["angles"], [180 - 40, 180 - (0 - last)], atol=1e-9)
+
+
+def _defect_config():
+    # A B C D E with C dipping: bonds 60, -36.87, +36.87, -60 (sin = 0.6 exactly for 36.87)
+    b = math.degrees(math.atan2(0.6, 0.8))
+    pts = chain((-1.3, 0.5), [60, -b, b, -60])
+    x_above = pts[1] + np.array([0.8, 0.6])  # X touches B and D above C: the alternative route B-X-D
+    return pts, x_above, b
+
+
+def test_chain_with_a_defect_angle_above_180():
+    pts, _, b = _defect_config()
+    arch = arch_of(pts, 2.4)
+    assert arch.status == "ok"
+    assert arch.particles.tolist() == [0, 1, 2, 3, 4]
+    f = arch.features()
+    theta_b = 180 - (60 + b)
+    theta_c = 180 + 2 * b
+    np.testing.assert_allclose(f["angles"], [theta_b, theta_c, theta_b], atol=1e-9)
+    assert f["n_defects"] == 1
+    assert f["angle_max"] == pytest.approx(theta_c)
+    assert f["max_angle_position"] == 2
+    assert f["height"] == pytest.approx(S3 / 2)  # B and D, 0.866 above the end centres
+
+
+def test_two_candidate_chains_sharing_grains_lowest_wins():
+    """A-B-C-D-E and A-B-X-D-E both span; the contact chain takes the lower (C), whatever its angle.
+
+    Mutual stability removes C (both its contacts lie above its centre: normal forces cannot hold
+    it), after which A-B-X-D-E is the arch.
+    """
+    pts, x_above, b = _defect_config()
+    allpts = np.vstack([pts, x_above])
+    assert arch_of(allpts, 2.4).particles.tolist() == [0, 1, 2, 3, 4]
+    ms = arch_of(allpts, 2.4, definition="mutual_stability")
+    assert ms.particles.tolist() == [0, 1, 5, 3, 4]
+    np.testing.assert_allclose(ms.features()["angles"], [180 - (60 - b), 180 - 2 * b, 180 - (60 - b)], atol=1e-9)
+    # without X there is no mutually stable arch at all: reported, not guessed
+    none = arch_of(pts, 2.4, definition="mutual_stability")
+    assert none.status == "no_arch" and none.n_grains == 0
+
+
+def test_two_disjoint_nested_chains_lowest_wins():
+    """A 3-grain arch and, not touching it, a wider 8-grain arch over it: the inner one is the arch."""
+    inner = chain((-0.8, 0.5), [36.8698976, -36.8698976])  # ends at (0.8, 0.5); apex (0, 1.1)
+    bonds = [80, 55, 30, 0, -30, -55, -80]
+    outer = chain((-0.5 * sum(math.cos(math.radians(b)) for b in bonds), 0.5), bonds)
+    gaps = np.hypot(*(inner[:, None, :] - outer[None, :, :]).transpose(2, 0, 1))
+    assert gaps.min() > 1.3  # the two chains do not touch
+    pts = np.vstack([outer, inner])
+    for definition in ("contact", "mutual_stability"):
+        arch = arch_of(pts, 1.5, definition=definition)
+        assert arch.particles.tolist() == [8, 9, 10], definition
+    # remove the inner arch: the outer one spans the outlet
+    assert arch_of(outer, 1.5).particles.tolist() == list(range(8))
+
+
+def test_grain_in_the_pocket_under_the_apex_is_part_of_the_lowest_chain():
+    """A grain under the apex touching both flanks (an equilateral pocket) makes 1-5-3 the lowest chain."""
+    pocket = SYM[2] + np.array([0.0, -1.0])
+    pts = np.vstack([SYM, pocket])
+    assert arch_of(pts, SYM_D).particles.tolist() == [0, 1, 5, 3, 4]
+
+
+def test_dangling_grain_below_the_arch_is_not_part_of_it():
+    """A grain hanging from one arch grain, touching nothing else, is walked around and cut out."""
+    bonds = [80, 55, 30, 0, -30, -55, -80]
+    arch8 = chain((-0.5 * sum(math.cos(math.radians(b)) for b in bonds), 0.5), bonds)
+    hang = arch8[2] + np.array([math.cos(math.radians(-60)), math.sin(math.radians(-60))])
+    dist = np.hypot(*(arch8 - hang).T)
+    assert np.sort(dist)[1] > 1.07  # touches grain 2 only
+    pts = np.vstack([arch8, hang])
+    assert arch_of(pts, 2.0).particles.tolist() == list(range(8))
+    ms = arch_of(pts, 2.0, definition="mutual_stability")  # hanging grain: unstable, removed
+    assert ms.particles.tolist() == list(range(8))
+
+
+def test_no_spanning_chain_is_reported():
+    """Two half arches leaning towards each other with a gap: no arch, status says so."""
+    left = chain((-1.366, 0.5), [60])
+    right = chain((1.366, 0.5), [120])
+    pts = np.vstack([left, right])
+    arch = arch_of(pts, SYM_D)
+    assert arch.status == "no_arch" and arch.n_grains == 0 and "connects" in arch.detail
+    assert np.isnan(arch.features()["width"])
+
+
+def test_one_side_without_support():
+    pts = SYM[:-1]  # the right end grain is missing
+    arch = arch_of(pts, SYM_D)
+    assert arch.status == "no_arch" and "right support" in arch.detail
+
+
+def test_contact_tolerance():
+    """A chain with one gap of 3% closes at contact_tol 0.05 and is broken at contact_tol 0.01."""
+    pts = SYM.copy()
+    pts[3:] += np.array([0.03 * math.cos(math.radians(-30)), 0.03 * math.sin(math.radians(-30))])
+    assert arch_of(pts, SYM_D + 0.02).status == "ok"
+    assert arch_of(pts, SYM_D + 0.02, contact_tol=0.01).status == "no_arch"
+
+
+def test_overlap_beyond_tolerance_is_reported():
+    pts = SYM.copy()
+    pts[2] = pts[1] + np.array([0.8, 0.0])  # 20 % overlap with grain 1
+    arch = arch_of(pts, SYM_D)
+    assert arch.status == "overlap" and "overlap" in arch.detail
+    assert arch_of(pts, SYM_D, overlap_tol=0.3).status != "overlap"
+    sunk = SYM.copy()
+    sunk[0, 1] = 0.3  # the left end grain sunk 40 % into the floor
+    assert arch_of(sunk, SYM_D).status == "overlap"
+
+
+def test_nan_position_is_reported():
+    pts = SYM.copy()
+    pts[1, 0] = np.nan
+    arch = arch_of(pts, SYM_D)
+    assert arch.status == "nan_position" and "particle 1" in arch.detail
+
+
+def test_outlet_wider_than_the_field():
+    arch = arch_of(SYM, 10.0)
+    assert arch.status == "outlet_outside_field"
+    snaps = pd.DataFrame({"event_id": 0, "frame": 0, "particle": np.arange(5), "x": SYM[:, 0],
+                          "y": -SYM[:, 1], "diameter": 1.0})
+    with pytest.raises(ParameterError, match="outside the field"):
+        find_arches(snaps, Outlet(center=(0.0, 0.0), width=10.0))
+
+
+def test_no_grains_near_the_outlet():
+    far = SYM + np.array([0.0, 40.0])
+    arch = arch_of(far, SYM_D)
+    assert arch.status == "no_grains"
+    # a large enough search radius sees them, but they rest on nothing
+    assert arch_of(far, SYM_D, search_radius=100.0).status == "no_arch"
+
+
+def test_single_grain_spanning_a_narrow_outlet():
+    pts = np.array([[0.0, 0.4]])  # radius 0.5 touching both corners of an outlet of width 0.6
+    arch = arch_of(pts, 0.6)
+    assert arch.particles.tolist() == [0] and arch.supports == ("corner", "corner")
+    f = arch.features()
+    assert f["n_grains"] == 1 and np.isnan(f["angle_min"]) and f["width"] == 0.0
+
+
+def _wall_arch(alpha_deg, h, t):
+    """Two end grains leaning on walls rising at alpha (touching them at distance t from the corner)
+    and one grain on top touching both."""
+    r = 0.5
+    a = math.radians(alpha_deg)
+    n_in = np.array([math.sin(a), math.cos(a)])
+    left = np.array([-h, 0.0]) + t * np.array([-math.cos(a), math.sin(a)]) + r * n_in
+    right = left * np.array([-1.0, 1.0])
+    top = np.array([0.0, left[1] + math.sqrt(1 - left[0] ** 2)])
+    return np.vstack([left, top, right])
+
+
+def test_inclined_walls():
+    """End grains on walls at 30 degrees; on a flat floor the same grains rest on nothing."""
+    pts = _wall_arch(30.0, 0.59, 0.3)
+    for definition in ("contact", "mutual_stability"):
+        arch = arch_of(pts, 2 * 0.59, wall_angle=30.0, definition=definition)
+        assert arch.status == "ok" and arch.particles.tolist() == [0, 1, 2], definition
+        assert arch.supports == ("wall", "wall")
+    assert arch_of(pts, 2 * 0.59, wall_angle=0.0).status == "no_arch"
+
+
+def test_steep_walls_hold_by_friction_only():
+    """Walls at 60 degrees and a bond at 53 degrees: 60 + 53 > 90, so normal forces cannot hold the end
+    grains; the contact chain is an arch, mutual stability finds none."""
+    pts = _wall_arch(60.0, 0.783, 0.5)
+    assert arch_of(pts, 2 * 0.783, wall_angle=60.0).particles.tolist() == [0, 1, 2]
+    assert arch_of(pts, 2 * 0.783, wall_angle=60.0, definition="mutual_stability").status == "no_arch"
+
+
+def test_bad_parameters():
+    o = Outlet(center=(0.0, 0.0), width=1.0)
+    with pytest.raises(ParameterError, match="definition"):
+        ArchFinder(o, definition="stable")
+    with pytest.raises(ParameterError, match="contact_tol"):
+        ArchFinder(o, contact_tol=-0.1)
+    with pytest.raises(ParameterError, match="outlet width"):
+        Outlet(center=(0.0, 0.0), width=0.0)
+    with pytest.raises(ParameterError, match="wall_angle"):
+        Outlet(center=(0.0, 0.0), width=1.0, wall_angle=95)
+    with pytest.raises(AttributeError, match="compute"):
+        ArchFinder(o).arch
+
+
+@pytest.mark.parametrize("definition", ["contact", "mutual_stability"])
+def test_fast_finder_agrees_with_all_pairs_on_synthetic_frames(definition):
+    """Synthetic ~1,000-grain frames: the tree-and-radius finder equals the plain all-pairs one,
+    and the contact chain is the constructed arch."""
+    snaps, truth = synthetic_snapshots(6, n_bulk=1000, seed=11, differ=True, pause_fraction=0.5)
+    o = Outlet(center=(0.0, 0.0), width=3.86 * 8.6)
+    for (eid, g), true_ids in zip(snaps.groupby("event_id"), truth["arch_particles"]):
+        args = (g["x"].to_numpy(), g["y"].to_numpy(), g["diameter"].to_numpy())
+        fast = ArchFinder(o, definition=definition).compute(*args, g["particle"].to_numpy())
+        slow = find_arch_allpairs(*args, o, particle=g["particle"].to_numpy(), definition=definition)
+        assert fast.status == slow.status
+        assert fast.particles.tolist() == slow.particles.tolist()
+        if definition == "contact":
+            assert fast.particles.tolist() == list(true_ids)
