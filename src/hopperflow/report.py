@@ -1,0 +1,189 @@
+"""The self-contained HTML report of ``hopperflow reproduce`` and the figure files beside it.
+
+One page, no external resources: figures are embedded as base64 PNG, styles inline, so the file
+can be mailed or archived and renders offline.  Figures are also written to ``figures/`` as PNG
+and PDF.
+"""
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import math
+import platform
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+from .io._atomic import atomic_path
+
+__all__ = ["ReportFigure", "write_figures", "write_results_json", "write_report", "versions"]
+
+
+@dataclass
+class ReportFigure:
+    """A figure of the report.
+
+    Attributes
+    ----------
+    name : str
+        File stem, e.g. ``'fig2'`` (written as ``figures/fig2.png`` and ``.pdf``).
+    title : str
+        Heading in the report, e.g. ``'Fig. 2(b)-(e): pauses, clogging times and masses'``.
+    figure : matplotlib.figure.Figure
+        The figure.
+    caption : str
+        What it shows and how it was made.
+    """
+
+    name: str
+    title: str
+    figure: object
+    caption: str = ""
+    png: bytes = field(default=b"", repr=False)
+
+
+def versions() -> dict[str, str]:
+    """Versions of Python, hopperflow and the libraries that shape its numbers."""
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for pkg in ("hopperflow", "numpy", "scipy", "pandas", "numba", "matplotlib", "pyarrow", "h5py",
+                "scikit-learn", "dask", "lammps"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def write_figures(figures: list[ReportFigure], folder) -> None:
+    """Write every figure as PNG and PDF into ``folder`` (atomically) and keep the PNG bytes."""
+    import matplotlib.pyplot as plt
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for fig in figures:
+        buf = io.BytesIO()
+        fig.figure.savefig(buf, format="png", dpi=130, bbox_inches="tight")
+        fig.png = buf.getvalue()
+        with atomic_path(folder / f"{fig.name}.png") as tmp:
+            tmp.write_bytes(fig.png)
+        with atomic_path(folder / f"{fig.name}.pdf") as tmp:
+            fig.figure.savefig(tmp, format="pdf", bbox_inches="tight")
+        plt.close(fig.figure)
+
+
+def _clean(obj):
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if hasattr(obj, "item") and not isinstance(obj, (str, bytes)):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def write_results_json(results: dict, path) -> Path:
+    """Write ``results`` (``{key: {"paper", "this_run", "ci", ...}}`` plus metadata) atomically."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(_clean(results), indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return "&ndash;"
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            return "&ndash;"
+        return f"{value:.4g}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    return html.escape(str(value))
+
+
+_STYLE = """
+body { font-family: Georgia, 'Times New Roman', serif; max-width: 1000px; margin: 2em auto; color: #222;
+       line-height: 1.45; padding: 0 1em; }
+h1 { font-size: 1.7em; margin-bottom: 0.2em; } h2 { border-bottom: 1px solid #bbb; padding-bottom: 0.2em; }
+table { border-collapse: collapse; margin: 1em 0; font-family: Helvetica, Arial, sans-serif; font-size: 0.92em; }
+th, td { border: 1px solid #ccc; padding: 0.3em 0.7em; text-align: right; }
+th { background: #f0f0f0; } td.key, th.key { text-align: left; font-family: monospace; }
+td.agree { background: #e8f5e9; } td.disagree { background: #fff3e0; }
+figure { margin: 1.5em 0; } figure img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { font-size: 0.9em; color: #444; } .meta { font-family: monospace; font-size: 0.85em; }
+.note { font-size: 0.9em; color: #555; }
+"""
+
+
+def write_report(path, *, title: str, results: dict, figures: list[ReportFigure], params: dict,
+                 seed, settings: dict, notes: list[str] = ()) -> Path:
+    """Write the one-page HTML report atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The ``report.html`` to write.
+    title : str
+        Page title.
+    results : dict
+        ``{key: {"paper": float | None, "this_run": float, "ci": [lo, hi], "unit": str, "note": str}}``.
+    figures : list of ReportFigure
+        Figures, already written by :func:`write_figures` (their PNG bytes are embedded).
+    params : dict
+        The parameters used (shown as a table).
+    seed : int
+        The seed of the run.
+    settings : dict
+        Run settings (flows, frame rate, quick mode, timings).
+    notes : list of str
+        Remarks shown under the results table (derivation notes, skipped stages).
+    """
+    rows = []
+    for key, rec in results.items():
+        paper, this, ci = rec.get("paper"), rec.get("this_run"), rec.get("ci") or [None, None]
+        cls = ""
+        if paper is not None and ci[0] is not None and ci[1] is not None:
+            cls = "agree" if ci[0] <= paper <= ci[1] else "disagree"
+        rows.append(
+            f"<tr><td class='key'>{html.escape(key)}</td><td>{_fmt(paper)}</td><td class='{cls}'>{_fmt(this)}</td>"
+            f"<td>{_fmt(ci[0])} &ndash; {_fmt(ci[1])}</td><td>{html.escape(rec.get('unit', ''))}</td>"
+            f"<td class='note' style='text-align:left'>{html.escape(rec.get('note', ''))}</td></tr>"
+        )
+    figs = []
+    for fig in figures:
+        data = base64.b64encode(fig.png).decode("ascii")
+        figs.append(
+            f"<figure id='{html.escape(fig.name)}'><h3>{html.escape(fig.title)}</h3>"
+            f"<img alt='{html.escape(fig.title)}' src='data:image/png;base64,{data}'>"
+            f"<figcaption>{html.escape(fig.caption)}</figcaption></figure>"
+        )
+    prow = "".join(f"<tr><td class='key'>{html.escape(str(k))}</td><td>{_fmt(v)}</td></tr>" for k, v in params.items())
+    srow = "".join(f"<tr><td class='key'>{html.escape(str(k))}</td><td>{_fmt(v)}</td></tr>" for k, v in settings.items())
+    vrow = "".join(f"<tr><td class='key'>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>" for k, v in versions().items())
+    note_html = "".join(f"<li>{html.escape(n)}</li>" for n in notes)
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<style>{_STYLE}</style></head><body>
+<h1>{html.escape(title)}</h1>
+<p class="note">Hathcock, Dillavou, Hanlan, Durian &amp; Tu, <em>Stochastic dynamics of granular hopper flows:
+a configurational mode controls the stability of clogs</em>, reproduced with hopperflow. Seed {html.escape(str(seed))}.</p>
+<h2>The paper's numbers and this run's</h2>
+<table><thead><tr><th class="key">quantity</th><th>paper</th><th>this run</th><th>95% interval</th><th>unit</th><th class="key">note</th></tr></thead>
+<tbody>{''.join(rows)}</tbody></table>
+<p class="note">Green: the paper's value lies inside this run's 95% interval; orange: it does not.</p>
+<ul class="note">{note_html}</ul>
+<h2>Figures</h2>
+{''.join(figs)}
+<h2>Parameters</h2><table class="meta"><tbody>{prow}</tbody></table>
+<h2>Run settings</h2><table class="meta"><tbody>{srow}</tbody></table>
+<h2>Versions</h2><table class="meta"><tbody>{vrow}</tbody></table>
+</body></html>
+"""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(page, encoding="utf-8")
+    return path
