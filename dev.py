@@ -39,6 +39,23 @@ def _ensure_env(extras: str) -> None:
     STAMP.write_text(digest)
 
 
+def _ensure_browser() -> None:
+    """The report test renders report.html in headless Chromium; install Debian's if we can."""
+    import shutil
+
+    if shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome"):
+        return
+    if not shutil.which("apt-get") or not hasattr(os, "geteuid") or os.geteuid() != 0:
+        print("note: no Chromium found and no root apt-get to install it; the browser test will be skipped")
+        return
+    print("installing Chromium (Debian package) for the report's browser test", flush=True)
+    env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": env}
+    if subprocess.call(["apt-get", "install", "-y", "-qq", "chromium"], **quiet) != 0:
+        subprocess.call(["apt-get", "update", "-qq"], **quiet)
+        subprocess.call(["apt-get", "install", "-y", "-qq", "chromium"], **quiet)
+
+
 def main(argv: list[str]) -> int:
     if not argv or argv[0] not in {"reproduce", "test"}:
         print(__doc__)
@@ -48,6 +65,7 @@ def main(argv: list[str]) -> int:
         _ensure_env("ml,dask,test")
         return subprocess.call([str(BIN / "hopperflow"), "reproduce", *rest], cwd=ROOT)
     _ensure_env("ml,dask,dem,test")
+    _ensure_browser()
     args = [str(BIN / "python"), "-m", "pytest", "-n", "2", "--dist", "loadfile", *rest]
     return subprocess.call(args, cwd=ROOT)
 
