@@ -1,0 +1,675 @@
+"""Read and check tracked grains: CSV, Parquet, HDF5 (pandas HDFStore, including trackpy's stores).
+
+A track table has one row per grain and frame, as trackpy's ``link`` writes it::
+
+    frame      int     frame number (>= 0)
+    particle   int     track id (any hashable id works)
+    x, y       float   centre, track units (pixels unless --pixel-scale says otherwise)
+    diameter   float   track units           } one of the two
+    size_class str/int 'S', 'M', 'L' or 0, 1, 2 }
+    flow_id    int     optional: several flows in one file (default: one flow, id 0)
+
+Columns with other names are mapped with ``columns={"x": "xpos", ...}`` (our name -> file name).
+
+HDF5 layouts understood: a single table (any key; ``FrameData`` as written by
+``trackpy.PandasHDFStoreSingleNode``, or ``df``), and one table per frame under keys
+``Frame_<n>`` (``trackpy.PandasHDFStore`` / ``PandasHDFStoreBig``, whose ``_Frames_Cache`` node is
+ignored).
+
+Files larger than memory: :func:`iter_tracks` yields chunks of rows in file order (``by='frame'``)
+or whole flows (``by='flow'``, for files grouped by ``flow_id``); :func:`read_tracks` reads a
+selection (``flows=``, ``frames=``) and pushes it down to Parquet and HDF5 tables.
+"""
+from __future__ import annotations
+
+import difflib
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..errors import DataFileError, ParameterError, SchemaError
+
+__all__ = ["TRACK_COLUMNS", "read_tracks", "iter_tracks", "validate_tracks", "track_format", "check_outlet_in_view"]
+
+#: Columns every track table needs (plus ``diameter`` or ``size_class``).
+TRACK_COLUMNS: tuple[str, ...] = ("frame", "particle", "x", "y")
+_OPTIONAL = ("diameter", "size_class", "flow_id")
+_FRAME_PREFIX = "Frame_"
+_FORMATS = {".csv": "csv", ".txt": "csv", ".parquet": "parquet", ".pq": "parquet",
+            ".h5": "hdf5", ".hdf5": "hdf5", ".hdf": "hdf5"}
+
+
+def track_format(path) -> str:
+    """The format of a track file from its suffix: ``'csv'``, ``'parquet'`` or ``'hdf5'``.
+
+    Examples
+    --------
+    >>> track_format("run1.h5"), track_format("a.parquet")
+    ('hdf5', 'parquet')
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix not in _FORMATS:
+        raise DataFileError(f"{path}: unknown track-file format {Path(path).suffix!r} "
+                            "(use .csv, .parquet or .h5/.hdf5)")
+    return _FORMATS[suffix]
+
+
+def _mapping(columns) -> dict:
+    columns = dict(columns or {})
+    known = set(TRACK_COLUMNS) | set(_OPTIONAL)
+    for ours in columns:
+        if ours not in known:
+            raise ParameterError(f"parameter 'columns': unknown track column {ours!r} "
+                                 f"(known: {', '.join(sorted(known))})")
+    return columns
+
+
+def _rename(df: pd.DataFrame, mapping: dict, source: str) -> pd.DataFrame:
+    """Apply the our-name -> file-name mapping and check the required columns."""
+    inverse = {}
+    for ours, theirs in mapping.items():
+        if theirs not in df.columns:
+            raise SchemaError(f"{source}: column {theirs!r} (given for {ours!r}) not found; "
+                              f"columns are {', '.join(map(str, df.columns))}")
+        inverse[theirs] = ours
+    if inverse:
+        df = df.rename(columns=inverse)
+    missing = [c for c in TRACK_COLUMNS if c not in df.columns]
+    if missing:
+        hints = []
+        for c in missing:
+            close = difflib.get_close_matches(c, [str(x) for x in df.columns], n=1, cutoff=0.6)
+            if close:
+                hints.append(f"{close[0]!r} for {c!r}?")
+        hint = f" (did you mean {' '.join(hints)} map it with columns={{...}})" if hints else ""
+        raise SchemaError(f"{source}: missing column(s) {', '.join(missing)}{hint}; "
+                          f"columns are {', '.join(map(str, df.columns))}")
+    if "diameter" not in df.columns and "size_class" not in df.columns:
+        extra = (" (trackpy's 'size' is a radius of gyration, not a diameter; map a true diameter "
+                 "with columns={'diameter': ...})") if "size" in df.columns else ""
+        raise SchemaError(f"{source}: missing column 'diameter' or 'size_class': the grain size is needed"
+                          f"{extra}")
+    keep = [c for c in (*TRACK_COLUMNS, *_OPTIONAL) if c in df.columns]
+    return df[keep]
+
+
+def _file_columns(mapping: dict, available) -> list | None:
+    avail = [str(c) for c in available]
+    want = [mapping.get(c, c) for c in (*TRACK_COLUMNS, *_OPTIONAL)]
+    cols = [c for c in want if c in avail]
+    return cols or None
+
+
+# ----------------------------------------------------------------------------- CSV
+def _csv_truncated(path: Path) -> tuple[bool, int]:
+    """(is the last line cut short, number of data lines) checked from the file's ends."""
+    size = path.stat().st_size
+    if size == 0:
+        return False, 0
+    with open(path, "rb") as fh:
+        header = fh.readline()
+        fh.seek(max(0, size - 65536))
+        tail = fh.read()
+    if tail.endswith(b"\n"):
+        return False, -1
+    last = tail.rsplit(b"\n", 1)[-1]
+    return last.count(b",") < header.count(b","), -1
+
+
+def _csv_reader(path: Path, mapping: dict, chunk_rows: int | None):
+    try:
+        head = pd.read_csv(path, nrows=0)
+    except pd.errors.EmptyDataError:
+        raise DataFileError(f"{path}: empty file, not a track table") from None
+    except Exception as exc:
+        raise DataFileError(f"{path}: not a readable CSV file ({type(exc).__name__})") from None
+    usecols = _file_columns(mapping, head.columns)
+    truncated, _ = _csv_truncated(path)
+    try:
+        if chunk_rows is None:
+            yield pd.read_csv(path, usecols=usecols), truncated
+        else:
+            reader = pd.read_csv(path, usecols=usecols, chunksize=chunk_rows)
+            for chunk in reader:
+                yield chunk, truncated
+    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
+        raise DataFileError(f"{path}: cannot parse as CSV ({str(exc).splitlines()[0]})") from None
+
+
+def _check_truncated_chunk(df: pd.DataFrame, path: Path, offset: int, truncated: bool, is_last: bool):
+    if truncated and is_last and len(df):
+        raise DataFileError(f"{path}: row {offset + len(df) - 1}: the file is cut short "
+                            "(its last line is incomplete; truncated copy?)")
+
+
+# ----------------------------------------------------------------------------- Parquet
+def _parquet_file(path: Path):
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.ParquetFile(path)
+    except Exception as exc:
+        raise DataFileError(f"{path}: not a readable Parquet file ({type(exc).__name__}: "
+                            f"{str(exc).splitlines()[0] if str(exc) else ''}; truncated?)") from None
+
+
+def _parquet_filters(mapping, flows, frames):
+    filters = []
+    if flows is not None:
+        filters.append((mapping.get("flow_id", "flow_id"), "in", list(flows)))
+    if frames is not None:
+        lo, hi = frames
+        fcol = mapping.get("frame", "frame")
+        if lo is not None:
+            filters.append((fcol, ">=", int(lo)))
+        if hi is not None:
+            filters.append((fcol, "<", int(hi)))
+    return filters or None
+
+
+# ----------------------------------------------------------------------------- HDF5
+def _hdf_open(path: Path):
+    import tables
+
+    try:
+        return pd.HDFStore(path, mode="r")
+    except (tables.HDF5ExtError, OSError, ValueError) as exc:
+        raise DataFileError(f"{path}: not a readable HDF5 file ({type(exc).__name__}; truncated?)") from None
+
+
+def _hdf_layout(store: pd.HDFStore, path: Path, key: str | None):
+    """('frames', [sorted frame numbers]) or ('table', key)."""
+    root = store._handle.root
+    children = [str(k) for k in root._v_children.keys()]
+    if key is not None:
+        k = key.lstrip("/")
+        if k not in children:
+            raise DataFileError(f"{path}: no key {key!r} in the HDF5 file (keys: {', '.join(children) or 'none'})")
+        return "table", k
+    frame_keys = [k for k in children if k.startswith(_FRAME_PREFIX)]
+    if frame_keys:
+        try:
+            nums = sorted(int(k[len(_FRAME_PREFIX):]) for k in frame_keys)
+        except ValueError:
+            raise DataFileError(f"{path}: HDF5 keys {frame_keys[:3]} look like trackpy frame keys but are not "
+                                "'Frame_<number>'") from None
+        return "frames", nums
+    tables_ = [k for k in children if not k.startswith("_")]
+    for preferred in ("FrameData", "df", "tracks"):
+        if preferred in tables_:
+            return "table", preferred
+    if len(tables_) == 1:
+        return "table", tables_[0]
+    raise DataFileError(f"{path}: cannot tell which HDF5 key holds the tracks (keys: {', '.join(tables_) or 'none'}); "
+                        "pass key=...")
+
+
+def _hdf_is_table(store, key) -> bool:
+    storer = store.get_storer(key)
+    return bool(getattr(storer, "is_table", False))
+
+
+def _hdf_chunks(path: Path, mapping: dict, key, chunk_rows, flows, frames):
+    store = _hdf_open(path)
+    try:
+        kind, what = _hdf_layout(store, path, key)
+        if kind == "frames":
+            nums = what
+            if frames is not None:
+                lo, hi = frames
+                nums = [n for n in nums if (lo is None or n >= lo) and (hi is None or n < hi)]
+            buf, nbuf = [], 0
+            for n in nums:
+                try:
+                    part = store.select(f"{_FRAME_PREFIX}{n}")
+                except Exception as exc:
+                    raise DataFileError(f"{path}: frame table {_FRAME_PREFIX}{n} unreadable ({type(exc).__name__}; truncated?)") from None
+                buf.append(part)
+                nbuf += len(part)
+                if chunk_rows is not None and nbuf >= chunk_rows:
+                    yield _hdf_filter(pd.concat(buf, ignore_index=True), mapping, flows)
+                    buf, nbuf = [], 0
+            if buf:
+                yield _hdf_filter(pd.concat(buf, ignore_index=True), mapping, flows)
+            return
+        k = what
+        try:
+            is_table = _hdf_is_table(store, k)
+            if not is_table:
+                yield _hdf_filter(_hdf_frame_filter(store.select(k), mapping, frames), mapping, flows)
+                return
+            nrows = store.get_storer(k).nrows
+            where = _hdf_where(store, k, mapping, flows, frames)
+            step = nrows if chunk_rows is None else max(1, int(chunk_rows))
+            for start in range(0, max(nrows, 1), step):
+                part = store.select(k, where=where, start=start, stop=min(nrows, start + step)) if where else \
+                    store.select(k, start=start, stop=min(nrows, start + step))
+                if not where:
+                    part = _hdf_filter(_hdf_frame_filter(part, mapping, frames), mapping, flows)
+                part.index = pd.RangeIndex(start, start + len(part)) if not where else part.index
+                yield part
+        except DataFileError:
+            raise
+        except Exception as exc:
+            raise DataFileError(f"{path}: HDF5 table {k!r} unreadable ({type(exc).__name__}: "
+                                f"{str(exc).splitlines()[0] if str(exc) else ''}; truncated?)") from None
+    finally:
+        store.close()
+
+
+def _hdf_where(store, key, mapping, flows, frames):
+    storer = store.get_storer(key)
+    data_cols = set(getattr(storer, "data_columns", []) or [])
+    terms = []
+    fcol = mapping.get("frame", "frame")
+    if frames is not None and fcol in data_cols:
+        lo, hi = frames
+        if lo is not None:
+            terms.append(f"{fcol} >= {int(lo)}")
+        if hi is not None:
+            terms.append(f"{fcol} < {int(hi)}")
+    elif frames is not None:
+        return None
+    qcol = mapping.get("flow_id", "flow_id")
+    if flows is not None and qcol in data_cols:
+        terms.append(f"{qcol} in {list(map(int, flows))!r}")
+    elif flows is not None:
+        return None
+    return " & ".join(terms) or None
+
+
+def _hdf_frame_filter(df, mapping, frames):
+    if frames is None:
+        return df
+    fcol = mapping.get("frame", "frame")
+    lo, hi = frames
+    keep = np.ones(len(df), bool)
+    if lo is not None:
+        keep &= df[fcol].to_numpy() >= lo
+    if hi is not None:
+        keep &= df[fcol].to_numpy() < hi
+    return df[keep]
+
+
+def _hdf_filter(df, mapping, flows):
+    if flows is None:
+        return df
+    qcol = mapping.get("flow_id", "flow_id")
+    if qcol not in df.columns:
+        return df if 0 in set(flows) else df.iloc[:0]
+    return df[df[qcol].isin(list(flows))]
+
+
+# ----------------------------------------------------------------------------- public readers
+def _raw_chunks(path, *, columns=None, key=None, chunk_rows=None, flows=None, frames=None) -> Iterator[pd.DataFrame]:
+    """Chunks of the file with our column names and a ``row`` column (row number in the file)."""
+    path = Path(path)
+    if not path.exists():
+        raise DataFileError(f"{path}: no such file")
+    if path.is_dir():
+        raise DataFileError(f"{path}: is a folder, not a track file")
+    mapping = _mapping(columns)
+    fmt = track_format(path)
+    source = str(path)
+    offset = 0
+    if fmt == "csv":
+        gen = _csv_reader(path, mapping, chunk_rows)
+        prev = None
+        for chunk, truncated in gen:
+            if prev is not None:
+                yield _finish(prev, mapping, source, offset - len(prev), flows, frames)
+            prev = chunk
+            offset += len(chunk)
+        if prev is None:
+            return
+        _check_truncated_chunk(prev, path, offset - len(prev), truncated, True)
+        yield _finish(prev, mapping, source, offset - len(prev), flows, frames)
+        return
+    if fmt == "parquet":
+        pf = _parquet_file(path)
+        names = pf.schema_arrow.names
+        usecols = _file_columns(mapping, names)
+        filters = _parquet_filters(mapping, flows, frames)
+        try:
+            if filters is not None:
+                table = pd.read_parquet(path, columns=usecols, filters=filters)
+                # row numbers are lost by a filtered read; report positions within the selection
+                yield _finish(table.reset_index(drop=True), mapping, source + " (selection)", 0, None, None)
+                return
+            size = chunk_rows or max(1, pf.metadata.num_rows)
+            for batch in pf.iter_batches(batch_size=size, columns=usecols):
+                df = batch.to_pandas()
+                yield _finish(df, mapping, source, offset, None, None)
+                offset += len(df)
+        except DataFileError:
+            raise
+        except Exception as exc:
+            raise DataFileError(f"{path}: Parquet data unreadable ({type(exc).__name__}; truncated?)") from None
+        return
+    for part in _hdf_chunks(path, mapping, key, chunk_rows, flows, frames):
+        rows = part.index.to_numpy() if isinstance(part.index, pd.RangeIndex) else None
+        part = part.reset_index(drop=True)
+        out = _finish(part, mapping, source, offset, None, None)
+        if rows is not None and len(rows) == len(out):
+            out["row"] = rows
+        offset += len(part)
+        yield out
+
+
+def _finish(df, mapping, source, offset, flows, frames):
+    df = _rename(df.reset_index(drop=True), mapping, source)
+    df = df.assign(row=np.arange(offset, offset + len(df), dtype=np.int64))
+    if frames is not None:
+        lo, hi = frames
+        f = pd.to_numeric(df["frame"], errors="coerce").to_numpy(float)
+        keep = np.ones(len(df), bool)
+        if lo is not None:
+            keep &= f >= lo
+        if hi is not None:
+            keep &= f < hi
+        df = df[keep]
+    if flows is not None:
+        if "flow_id" in df.columns:
+            df = df[df["flow_id"].isin(list(flows))]
+        elif 0 not in set(flows):
+            df = df.iloc[:0]
+    return df
+
+
+def read_tracks(path, *, columns: dict | None = None, key: str | None = None, flows=None,
+                frames: tuple[int | None, int | None] | None = None) -> pd.DataFrame:
+    """Read a track file (or a selection of it) into one DataFrame.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        ``.csv``, ``.parquet`` or ``.h5``/``.hdf5`` (see the module docstring for the layouts).
+    columns : dict, optional
+        Our column name -> the file's, for files that name them differently.
+    key : str, optional
+        HDF5 key of the track table (default: found from the layout).
+    flows : iterable of int, optional
+        Read only these ``flow_id`` values.
+    frames : (int or None, int or None), optional
+        Read only frames in ``[lo, hi)``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``frame, particle, x, y`` and ``diameter`` and/or ``size_class`` and
+        ``flow_id`` when present, plus ``row``: the row's number in the file (0 = first data row),
+        used in messages.  Values are not yet checked: see :func:`validate_tracks`.
+
+    Raises
+    ------
+    DataFileError
+        The file is missing, of unknown format, unreadable or cut short (naming the row).
+    SchemaError
+        A required column is missing (naming it, with a near match if there is one).
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "t.csv"
+    >>> _ = p.write_text("frame,particle,x,y,diameter\\n0,1,10.0,5.0,8.6\\n1,1,10.0,6.0,8.6\\n")
+    >>> read_tracks(p)[["frame", "y", "row"]].values.tolist()
+    [[0.0, 5.0, 0.0], [1.0, 6.0, 1.0]]
+    """
+    parts = list(_raw_chunks(path, columns=columns, key=key, flows=flows, frames=frames))
+    if not parts:
+        raise DataFileError(f"{path}: no track rows")
+    df = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0].reset_index(drop=True)
+    return df
+
+
+def iter_tracks(path, *, by: str = "frame", chunk_rows: int = 2_000_000, columns: dict | None = None,
+                key: str | None = None) -> Iterator[pd.DataFrame]:
+    """Read a track file piece by piece, for files larger than memory.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The track file.
+    by : {'frame', 'flow'}
+        ``'frame'``: chunks of about ``chunk_rows`` rows in file order (the file must keep each
+        particle's rows in frame order, as trackpy writes them).  ``'flow'``: whole flows, one or
+        more per chunk (the file must be grouped by ``flow_id``).
+    chunk_rows : int
+        Rows read at a time.
+    columns, key
+        As in :func:`read_tracks`.
+
+    Yields
+    ------
+    pandas.DataFrame
+        As :func:`read_tracks` returns, one piece at a time.
+
+    Raises
+    ------
+    DataFileError
+        With ``by='flow'``, when a flow id comes back after another flow began (file not grouped).
+    """
+    if by not in ("frame", "flow"):
+        raise ParameterError(f"parameter 'by' must be 'frame' or 'flow', got {by!r}")
+    if int(chunk_rows) < 1:
+        raise ParameterError(f"parameter 'chunk_rows' must be >= 1, got {chunk_rows!r}")
+    chunks = _raw_chunks(path, columns=columns, key=key, chunk_rows=int(chunk_rows))
+    if by == "frame":
+        yield from chunks
+        return
+    done: set = set()
+    carry = None
+    for chunk in chunks:
+        if carry is not None:
+            chunk = pd.concat([carry, chunk], ignore_index=True)
+            carry = None
+        if len(chunk) == 0:
+            continue
+        if "flow_id" not in chunk.columns:
+            carry = chunk  # one flow: it ends with the file
+            continue
+        fid = chunk["flow_id"].to_numpy()
+        brk = np.flatnonzero(fid[1:] != fid[:-1]) + 1
+        starts = np.r_[0, brk]
+        ids = fid[starts]
+        for i, v in enumerate(ids):
+            if v in done:
+                raise DataFileError(f"{path}: row {int(chunk['row'].iloc[starts[i]])}: column 'flow_id': flow {v} "
+                                    "appears again after other flows; the file is not grouped by flow_id "
+                                    "(read it with by='frame')")
+            if i < len(ids) - 1:
+                done.add(v)
+        last = starts[-1]
+        if last > 0:
+            yield chunk.iloc[:last]
+        carry = chunk.iloc[last:]
+    if carry is not None and len(carry):
+        yield carry
+
+
+# ----------------------------------------------------------------------------- validation
+def _row_of(df: pd.DataFrame, pos: int) -> int:
+    return int(df["row"].iloc[pos]) if "row" in df.columns else int(pos)
+
+
+def validate_tracks(tracks: pd.DataFrame, meta, *, source: str = "tracks", on_error: str = "skip",
+                    report=None, check_outlet: bool = True) -> pd.DataFrame:
+    """Check a track table and put it in the canonical form the mass computation takes.
+
+    Parameters
+    ----------
+    tracks : pandas.DataFrame
+        As :func:`read_tracks` returns it (or any table with those columns).
+    meta : hopperflow.pipeline.TrackMetadata
+        Grain classes (for ``diameter``) and the outlet (checked to lie in the field of view).
+    source : str
+        The file name, for messages.
+    on_error : {'skip', 'raise'}
+        A row defect (NaN position, non-integer frame, a diameter matching no class, an unknown
+        size class) makes its flow unusable: ``'skip'`` leaves the flow out with a warning and an
+        entry in ``report``; ``'raise'`` raises :class:`SchemaError`.
+    report : hopperflow.pipeline.PipelineReport, optional
+        Receives skipped flows and notes.
+    check_outlet : bool
+        Check that the outlet lies inside the field of view (the box of all positions, widened by
+        D/2); raise :class:`ParameterError` naming ``outlet_center`` if not.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``flow_id, frame, particle, x, y, grain_class, row`` sorted by flow (stable), frames as
+        int64, ``grain_class`` indexing ``meta.diameters``.  Rows of a flow that are not in frame
+        order are sorted by frame (noted in the report).  Duplicate ``(frame, particle)`` rows
+        and missing frames are found by the mass computation, which skips or bridges them.
+
+    Examples
+    --------
+    >>> from hopperflow.pipeline import TrackMetadata
+    >>> meta = TrackMetadata(outlet_center=(10.0, 20.0), outlet_width=30.0)
+    >>> tr = pd.DataFrame({"frame": [0, 1], "particle": [3, 3], "x": [10.0, 10.5],
+    ...                    "y": [5.0, 6.0], "diameter": [8.5, 8.7]})
+    >>> validate_tracks(tr, meta)["grain_class"].tolist()
+    [2, 2]
+    """
+    from ..pipeline.report import PipelineReport
+
+    if on_error not in ("skip", "raise"):
+        raise ParameterError(f"parameter 'on_error' must be 'skip' or 'raise', got {on_error!r}")
+    report = PipelineReport(source=source) if report is None else report
+    df = _rename(tracks, {}, source) if not set(TRACK_COLUMNS) <= set(tracks.columns) else tracks
+    if "diameter" not in df.columns and "size_class" not in df.columns:
+        _rename(df, {}, source)
+    n = len(df)
+    rows = df["row"].to_numpy() if "row" in df.columns else np.arange(n)
+    if "flow_id" in df.columns:
+        fl = pd.to_numeric(df["flow_id"], errors="coerce").to_numpy(float)
+        bad = ~np.isfinite(fl) | (fl != np.round(fl))
+        if bad.any():
+            pos = int(np.flatnonzero(bad)[0])
+            raise SchemaError(f"{source}: row {rows[pos]}: column 'flow_id' must be an integer, got {df['flow_id'].iloc[pos]!r}")
+        flow = fl.astype(np.int64)
+    else:
+        flow = np.zeros(n, np.int64)
+    problems: dict[int, str] = {}
+
+    def flag(mask, message_for):
+        if not mask.any():
+            return
+        pos_all = np.flatnonzero(mask)
+        fl_bad, first = np.unique(flow[pos_all], return_index=True)
+        for f, i in zip(fl_bad, first):
+            if int(f) not in problems:
+                problems[int(f)] = message_for(int(pos_all[i]))
+
+    frame = pd.to_numeric(df["frame"], errors="coerce").to_numpy(float)
+    flag(~np.isfinite(frame) | (frame != np.round(frame)) | (frame < 0),
+         lambda p: f"{source}: row {rows[p]}: column 'frame' must be a non-negative integer, got {df['frame'].iloc[p]!r}")
+    for c in ("x", "y"):
+        v = pd.to_numeric(df[c], errors="coerce").to_numpy(float)
+        flag(~np.isfinite(v), lambda p, c=c: f"{source}: row {rows[p]}: column {c!r} is NaN or not a number "
+             f"({df[c].iloc[p]!r})")
+    particle = df["particle"].to_numpy()
+    if particle.dtype.kind == "f":
+        flag(~np.isfinite(particle), lambda p: f"{source}: row {rows[p]}: column 'particle' is NaN")
+    elif particle.dtype == object or particle.dtype.kind in "OUS" or isinstance(df["particle"].dtype, pd.StringDtype):
+        flag(df["particle"].isna().to_numpy(), lambda p: f"{source}: row {rows[p]}: column 'particle' is missing")
+    # grain class
+    if "size_class" in df.columns:
+        cls = _classes_from_names(df["size_class"], meta)
+        flag(cls < 0, lambda p: f"{source}: row {rows[p]}: column 'size_class': {df['size_class'].iloc[p]!r} is not "
+             f"one of {', '.join(meta.class_names)} or 0..{len(meta.diameters) - 1}")
+    else:
+        d = pd.to_numeric(df["diameter"], errors="coerce").to_numpy(float)
+        cls = meta.classify_diameters(d)
+        flag(cls < 0, lambda p: f"{source}: row {rows[p]}: column 'diameter': {df['diameter'].iloc[p]!r} track units "
+             f"= {d[p] * meta.pixel_scale:.4g} mm matches no grain class "
+             f"({', '.join(f'{x:g}' for x in meta.diameters)} mm within {meta.diameter_tolerance:.0%}; check --pixel-scale)")
+    if problems:
+        if on_error == "raise":
+            raise SchemaError(next(iter(problems.values())))
+        for f, msg in problems.items():
+            report.skip(f, msg)
+    keep = ~np.isin(flow, np.fromiter(problems.keys(), np.int64, len(problems))) if problems else np.ones(n, bool)
+    x = pd.to_numeric(df["x"], errors="coerce").to_numpy(float)[keep]
+    y = pd.to_numeric(df["y"], errors="coerce").to_numpy(float)[keep]
+    if check_outlet and keep.any():
+        check_outlet_in_view(x, y, meta, source=source)
+    if particle.dtype.kind == "f":
+        pk = particle[keep]
+        if np.all(pk == np.round(pk)):
+            particle = np.where(np.isfinite(particle), particle, -1).astype(np.int64)
+    out = pd.DataFrame({
+        "flow_id": flow[keep],
+        "frame": frame[keep].astype(np.int64),
+        "particle": particle[keep],
+        "x": x,
+        "y": y,
+        "grain_class": cls[keep].astype(np.int64),
+        "row": rows[keep].astype(np.int64),
+    })
+    fid = out["flow_id"].to_numpy()
+    fr = out["frame"].to_numpy()
+    if len(out) > 1:
+        unsorted_flow = (fid[1:] < fid[:-1]).any()
+        back = (fid[1:] == fid[:-1]) & (fr[1:] < fr[:-1])
+        if unsorted_flow or back.any():
+            if back.any():
+                pos = int(np.flatnonzero(back)[0]) + 1
+                # sorted by particle is fine for the mass computation; anything else is sorted here
+                if not _sorted_by_particle(out):
+                    report.note(f"{source}: row {int(out['row'].iloc[pos])}: column 'frame' goes back "
+                                f"({fr[pos - 1]} -> {fr[pos]}); rows sorted by flow_id, frame", warn=True)
+                    out = out.sort_values(["flow_id", "frame"], kind="stable").reset_index(drop=True)
+                    return out
+            out = out.sort_values(["flow_id"], kind="stable").reset_index(drop=True)
+    return out
+
+
+def _sorted_by_particle(df: pd.DataFrame) -> bool:
+    key = df[["flow_id", "particle"]]
+    same = (key["flow_id"].to_numpy()[1:] == key["flow_id"].to_numpy()[:-1]) & \
+        (key["particle"].to_numpy()[1:] == key["particle"].to_numpy()[:-1])
+    fr = df["frame"].to_numpy()
+    # runs of one particle each in frame order, and no particle in two runs
+    if (same & (fr[1:] < fr[:-1])).any():
+        return False
+    starts = np.r_[True, ~same]
+    runs = key[starts]
+    return not runs.duplicated().any()
+
+
+def _classes_from_names(col: pd.Series, meta) -> np.ndarray:
+    names = {n: i for i, n in enumerate(meta.class_names)}
+    names.update({n.lower(): i for n, i in list(names.items())})
+    num = pd.to_numeric(col, errors="coerce").to_numpy(float)
+    out = np.full(len(col), -1, np.int64)
+    okn = np.isfinite(num) & (num == np.round(num)) & (num >= 0) & (num < len(meta.diameters))
+    out[okn] = num[okn].astype(np.int64)
+    rest = ~okn & col.notna().to_numpy()
+    if rest.any():
+        mapped = col[rest].astype(str).str.strip().map(lambda s: names.get(s, names.get(s.lower(), -1)))
+        out[rest] = mapped.to_numpy(np.int64)
+    return out
+
+
+def check_outlet_in_view(x, y, meta, *, source: str = "tracks") -> None:
+    """Raise :class:`ParameterError` when the outlet lies outside the field of view.
+
+    The field of view is the box of all positions; the outlet centre must lie within it,
+    widened by D/2 on each side (a recording may be cropped at the outlet line).
+    """
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    if len(x) == 0:
+        return
+    cx, cy = meta.outlet_center
+    r = meta.boundary_radius
+    x0, x1, y0, y1 = float(x.min()), float(x.max()), float(y.min()), float(y.max())
+    if not (x0 - r <= cx <= x1 + r and y0 - r <= cy <= y1 + r):
+        raise ParameterError(
+            f"parameter 'outlet_center' ({cx:g}, {cy:g}) lies outside the field of view of {source} "
+            f"(x in [{x0:g}, {x1:g}], y in [{y0:g}, {y1:g}] track units); check the units, x/y order and --pixel-scale")
+
+

@@ -1,0 +1,359 @@
+"""From tracks to events: mass series per flow, start of each flow, segmentation.
+
+The segmentation is :func:`hopperflow.events.segment`, the same code the simulator's output goes
+through, so experiment and simulation are treated identically.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from .. import events as _events
+from ..errors import ParameterError
+from ..io.tracks import check_outlet_in_view, iter_tracks, read_tracks, validate_tracks
+from .mass import MassAccumulator, _TrackOrderError, _assemble, _empty_mass, _py, ejected_mass
+from .meta import TrackMetadata
+from .report import PipelineReport
+
+__all__ = ["first_motion", "trim_to_starts", "mass_to_events", "analyze_tracks", "Analysis"]
+
+logger = logging.getLogger(__name__)
+
+#: Default tolerance of the start detection, m_L: the flow starts at the last frame whose mass is
+#: within this of the quiet level before the first frame with W >= w_zero.
+DEFAULT_START_TOL = 0.05
+
+
+@dataclass
+class Analysis:
+    """Result of :func:`analyze_tracks`.
+
+    Attributes
+    ----------
+    events : pandas.DataFrame
+        Event table (``flow_id, segment, kind, start, duration, mass, censored`` and
+        ``outlet_width``, D in units of d_L).
+    mass : pandas.DataFrame or None
+        Mass series ``flow_id, frame, t, mass`` from each flow's start (None if not kept).
+    report : PipelineReport
+        What was analysed, skipped and repaired.
+    meta : TrackMetadata
+    """
+
+    events: pd.DataFrame
+    mass: pd.DataFrame | None
+    report: PipelineReport
+    meta: TrackMetadata
+    settings: dict = field(default_factory=dict)
+
+
+def first_motion(mass, fps: float, *, w_zero: float = _events.DEFAULT_W_ZERO, tol: float = DEFAULT_START_TOL,
+                 search_from: int = 0) -> int | None:
+    """Index of the frame where a flow starts: the first motion after a quiet period.
+
+    The first frame k with flow rate W_k >= ``w_zero`` (five-frame parabola slope) is found; the
+    start is then the last frame before the mass rises more than ``tol`` above its value at
+    frame k - 2 (the beginning of that window).
+
+    Parameters
+    ----------
+    mass : array_like
+        Mass series M, m_L, one value per frame.
+    fps : float
+        Frame rate, 1/s.
+    w_zero : float
+        Zero-flow threshold, m_L/s (the segmentation's).
+    tol : float
+        Mass tolerance, m_L.
+    search_from : int
+        Ignore frames before this index.
+
+    Returns
+    -------
+    int or None
+        The start index, or None if the series never flows.
+
+    Examples
+    --------
+    >>> m = np.r_[np.zeros(50), 0.5 * np.arange(1, 40)]
+    >>> first_motion(m, 130.0)
+    49
+    """
+    m = np.asarray(mass, float)
+    w = _events.flow_rate(m[search_from:], fps)
+    hit = np.flatnonzero(w >= w_zero)
+    if hit.size == 0:
+        return None
+    k1 = search_from + int(hit[0])
+    j0 = max(search_from, k1 - 2)
+    ref = m[j0]
+    j = j0
+    while j + 1 < m.size and m[j + 1] <= ref + tol:
+        j += 1
+    return j
+
+
+def trim_to_starts(mass: pd.DataFrame, fps: float, *, starts: dict | None = None, w_zero: float = _events.DEFAULT_W_ZERO,
+                   tol: float = DEFAULT_START_TOL, report: PipelineReport | None = None, source: str = "tracks") -> pd.DataFrame:
+    """Cut each flow's mass series at its start and reset t and M to 0 there.
+
+    Parameters
+    ----------
+    mass : pandas.DataFrame
+        ``flow_id, frame, t, mass`` with consecutive frames per flow.
+    fps : float
+        Frame rate, 1/s.
+    starts : dict, optional
+        ``flow_id -> start frame`` (frame numbers of the file); flows not in it, or all flows if
+        None, start at their first motion (:func:`first_motion`).
+    w_zero, tol : float
+        Start detection settings (m_L/s, m_L).
+    report : PipelineReport, optional
+        A flow without motion (or whose given start lies outside its frames) is skipped and
+        recorded here.
+
+    Returns
+    -------
+    pandas.DataFrame
+        The trimmed series.
+    """
+    report = PipelineReport(source=source) if report is None else report
+    if len(mass) == 0:
+        return mass
+    fid = mass["flow_id"].to_numpy()
+    frames = mass["frame"].to_numpy()
+    m = mass["mass"].to_numpy()
+    brk = np.flatnonzero(fid[1:] != fid[:-1]) + 1
+    s_all = np.r_[0, brk]
+    e_all = np.r_[brk, len(fid)]
+    pieces = []
+    for s, e in zip(s_all, e_all):
+        flow = _py(fid[s])
+        if starts is not None and flow in starts:
+            k = int(starts[flow]) - int(frames[s])
+            if not 0 <= k < e - s:
+                if flow in report.flows_analysed:
+                    report.flows_analysed.remove(flow)
+                report.skip(flow, f"{source}: start frame {starts[flow]} of flow {flow} lies outside its frames "
+                            f"{frames[s]}..{frames[e - 1]}")
+                continue
+        else:
+            k = first_motion(m[s:e], fps, w_zero=w_zero, tol=tol)
+            if k is None:
+                if flow in report.flows_analysed:
+                    report.flows_analysed.remove(flow)
+                report.skip(flow, f"{source}: flow {flow}: no motion found (W never reaches w_zero={w_zero:g} m_L/s); "
+                            "give its start frame or check the outlet position")
+                continue
+        fr = frames[s + k:e]
+        pieces.append((flow, fr, m[s + k:e] - m[s + k]))
+    return _assemble(pieces, fps)
+
+
+def mass_to_events(mass: pd.DataFrame, *, fps: float = 130.0, w_zero: float = _events.DEFAULT_W_ZERO,
+                   min_pause: float = _events.DEFAULT_MIN_PAUSE, end_quiet: float = _events.DEFAULT_END_QUIET,
+                   outlet_width: float | None = None, source: str = "mass") -> pd.DataFrame:
+    """Event table of mass series, by :func:`hopperflow.events.segment` (same definitions as simulations).
+
+    Parameters
+    ----------
+    mass : pandas.DataFrame
+        ``flow_id, frame, t, mass``, each flow starting at its start (t = 0, M = 0).
+    fps, w_zero, min_pause, end_quiet : float
+        Segmentation settings (1/s, m_L/s, s, s); see :func:`hopperflow.events.segment`.
+    outlet_width : float, optional
+        D / d_L, stored as column ``outlet_width`` (for statistics per outlet size).
+
+    Returns
+    -------
+    pandas.DataFrame
+        The event table.
+
+    Examples
+    --------
+    >>> w = np.r_[np.full(130, 90.0), np.zeros(800)]
+    >>> ms = pd.DataFrame({"flow_id": 0, "frame": np.arange(931), "t": np.arange(931) / 130,
+    ...                    "mass": np.r_[0.0, np.cumsum(w) / 130]})
+    >>> mass_to_events(ms)[["kind", "duration"]].round(2).values.tolist()
+    [['flow', 1.0]]
+    """
+    ev = _events.segment(mass[["flow_id", "frame", "mass"]], fps=fps, w_zero=w_zero, min_pause=min_pause,
+                         end_quiet=end_quiet, source=source)
+    if outlet_width is not None:
+        ev["outlet_width"] = float(outlet_width)
+    return ev
+
+
+def _check_meta(meta):
+    if not isinstance(meta, TrackMetadata):
+        raise ParameterError(f"parameter 'meta' must be a TrackMetadata, got {type(meta).__name__}")
+
+
+def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, columns: dict | None = None,
+                   key: str | None = None, chunk_rows: int | None = None, by: str = "flow",
+                   w_zero: float = _events.DEFAULT_W_ZERO, min_pause: float = _events.DEFAULT_MIN_PAUSE,
+                   end_quiet: float = _events.DEFAULT_END_QUIET, start_tol: float = DEFAULT_START_TOL,
+                   link_distance: float | None = None, link_max_gap: int = 10, max_missing_frames: int = 5,
+                   keep_mass: bool = True, on_error: str = "skip", progress: bool = False) -> Analysis:
+    """The whole pipeline: tracks -> M(t) per flow -> start of each flow -> events.
+
+    Parameters
+    ----------
+    tracks : str, os.PathLike or pandas.DataFrame
+        A track file (CSV, Parquet, HDF5) or table (see :mod:`hopperflow.io.tracks`).
+    meta : TrackMetadata
+        Frame rate, length unit, outlet and grain classes.
+    starts : dict, optional
+        ``flow_id -> start frame``; flows without an entry start at their first motion.
+    columns, key
+        Column mapping and HDF5 key (see :func:`hopperflow.io.tracks.read_tracks`).
+    chunk_rows : int, optional
+        Read the file this many rows at a time (files larger than memory); None reads it whole.
+    by : {'flow', 'frame'}
+        How chunks are cut (see :func:`hopperflow.io.tracks.iter_tracks`); ``'frame'`` keeps one
+        running account per flow across chunks.
+    w_zero, min_pause, end_quiet : float
+        Segmentation settings, m_L/s, s, s (see :func:`hopperflow.events.segment`).
+    start_tol : float
+        Start detection tolerance, m_L (see :func:`first_motion`).
+    link_distance, link_max_gap, max_missing_frames
+        Crossing rules (see :func:`hopperflow.pipeline.mass.ejected_mass`).
+    keep_mass : bool
+        Keep the mass series in the result.
+    on_error : {'skip', 'raise'}
+        What a flow with bad rows does (see :func:`hopperflow.io.tracks.validate_tracks`).
+    progress : bool
+        Show a progress bar over chunks.
+
+    Returns
+    -------
+    Analysis
+
+    Examples
+    --------
+    >>> from hopperflow.pipeline.synthetic import synthetic_recording
+    >>> rec = synthetic_recording(schedules=[[(0, 60), (100, 160)]], seed=1)
+    >>> res = analyze_tracks(rec.tracks, rec.meta)
+    >>> res.events["kind"].tolist(), len(res.report.skipped)
+    (['flow', 'pause', 'flow'], 0)
+    """
+    _check_meta(meta)
+    source = str(tracks) if not isinstance(tracks, pd.DataFrame) else "tracks"
+    report = PipelineReport(source=source)
+    kw = dict(link_distance=link_distance, link_max_gap=link_max_gap)
+    if isinstance(tracks, pd.DataFrame) or chunk_rows is None:
+        df = tracks if isinstance(tracks, pd.DataFrame) else read_tracks(tracks, columns=columns, key=key)
+        canon = validate_tracks(df, meta, source=source, on_error=on_error, report=report)
+        mass = ejected_mass(canon, meta, source=source, max_missing_frames=max_missing_frames, report=report, **kw)
+        report.n_rows = len(df)
+    elif by == "flow":
+        parts = []
+        first = True
+        bar = _bar(progress)
+        for chunk in iter_tracks(tracks, by="flow", chunk_rows=chunk_rows, columns=columns, key=key):
+            canon = validate_tracks(chunk, meta, source=source, on_error=on_error, report=report, check_outlet=first)
+            first = first and len(canon) == 0
+            sub = PipelineReport(source=source)
+            parts.append(ejected_mass(canon, meta, source=source, max_missing_frames=max_missing_frames,
+                                      report=sub, **kw))
+            sub.n_rows = len(chunk)
+            report.merge(sub)
+            bar.update(len(chunk))
+        bar.close()
+        mass = pd.concat(parts, ignore_index=True) if parts else _empty_mass()
+    elif by == "frame":
+        mass = _stream_by_frame(tracks, meta, report, source=source, columns=columns, key=key, chunk_rows=chunk_rows,
+                                on_error=on_error, max_missing_frames=max_missing_frames, progress=progress, **kw)
+    else:
+        raise ParameterError(f"parameter 'by' must be 'flow' or 'frame', got {by!r}")
+    mass = trim_to_starts(mass, meta.fps, starts=starts, w_zero=w_zero, tol=start_tol, report=report, source=source)
+    if len(mass) == 0:
+        reasons = "; ".join(list(report.skipped.values())[:3])
+        raise _no_flow_error(source, reasons)
+    ev = mass_to_events(mass, fps=meta.fps, w_zero=w_zero, min_pause=min_pause, end_quiet=end_quiet,
+                        outlet_width=round(meta.outlet_width_dl, 4), source=source)
+    settings = {"w_zero": w_zero, "min_pause": min_pause, "end_quiet": end_quiet, "start_tol": start_tol,
+                "fps": meta.fps, "outlet_width_dl": meta.outlet_width_dl}
+    return Analysis(events=ev, mass=mass if keep_mass else None, report=report, meta=meta, settings=settings)
+
+
+def _no_flow_error(source, reasons):
+    from ..errors import DataFileError
+
+    return DataFileError(f"{source}: no flow could be analysed ({reasons or 'no rows'})")
+
+
+class _NoBar:
+    def update(self, n):
+        pass
+
+    def close(self):
+        pass
+
+
+def _bar(progress: bool):
+    if not progress:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(unit="rows", unit_scale=True, desc="tracks", leave=False)
+
+
+def _stream_by_frame(path, meta, report, *, source, columns, key, chunk_rows, on_error, max_missing_frames,
+                     progress, link_distance, link_max_gap):
+    accs: dict = {}
+    bad: set = set()
+    bar = _bar(progress)
+    checked = False
+    for chunk in iter_tracks(path, by="frame", chunk_rows=chunk_rows, columns=columns, key=key):
+        sub = PipelineReport(source=source)
+        canon = validate_tracks(chunk, meta, source=source, on_error=on_error, report=sub, check_outlet=False)
+        for f, why in sub.skipped.items():
+            bad.add(f)
+            report.skipped.setdefault(f, why)
+        report.notes.extend(sub.notes)
+        report.n_rows += len(chunk)
+        bar.update(len(chunk))
+        if len(canon) == 0:
+            continue
+        if not checked:
+            check_outlet_in_view(canon["x"].to_numpy(), canon["y"].to_numpy(), meta, source=source)
+            checked = True
+        fid = canon["flow_id"].to_numpy()
+        brk = np.flatnonzero(fid[1:] != fid[:-1]) + 1
+        for s, e in zip(np.r_[0, brk], np.r_[brk, len(fid)]):
+            flow = _py(fid[s])
+            if flow in bad:
+                continue
+            acc = accs.get(flow)
+            if acc is None:
+                acc = accs[flow] = MassAccumulator(meta, link_distance=link_distance, link_max_gap=link_max_gap)
+            part = canon.iloc[s:e]
+            try:
+                acc.add(frame=part["frame"].to_numpy(), particle=part["particle"].to_numpy(), x=part["x"].to_numpy(),
+                        y=part["y"].to_numpy(), grain_class=part["grain_class"].to_numpy())
+            except _TrackOrderError as exc:
+                row = int(part["row"].iloc[exc.position])
+                col = "particle" if exc.code == "duplicate" else "frame"
+                bad.add(flow)
+                accs.pop(flow, None)
+                report.skip(flow, f"{source}: row {row}: column {col!r}: {exc}")
+    bar.close()
+    pieces = []
+    for flow in sorted(accs):
+        acc = accs[flow]
+        run = acc.longest_missing_run()
+        if run > max_missing_frames:
+            report.skip(flow, f"{source}: column 'frame': {run} consecutive frames are missing in flow {flow} "
+                        f"(more than max_missing_frames={max_missing_frames})")
+            continue
+        frames, mass, counters = acc.result()
+        for k, v in counters.items():
+            report.count(k, v)
+        report.flows_analysed.append(flow)
+        pieces.append((flow, frames, mass))
+    return _assemble(pieces, meta.fps)
+
