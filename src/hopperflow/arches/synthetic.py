@@ -61,7 +61,7 @@ class ArchClass:
 #: Permanent clogs: compact, smooth arches.
 CLOG_CLASS = ArchClass(extra_grains=(0.6, 0.4), extra_width=(0.1, 0.6), angle_noise=4.0)
 #: Pauses: wider, taller, more irregular arches (the paper's Fig. 4c-d tendencies).
-PAUSE_CLASS = ArchClass(extra_grains=(0.25, 0.45, 0.3), extra_width=(0.3, 1.0), angle_noise=10.0)
+PAUSE_CLASS = ArchClass(extra_grains=(0.45, 0.4, 0.15), extra_width=(0.2, 0.8), angle_noise=6.5)
 
 
 def _chain(u0: float, v0: float, lengths: np.ndarray, phi: np.ndarray):
