@@ -1,0 +1,159 @@
+"""``hopperflow analyze`` (tracks -> events, mass series) and ``hopperflow stats`` (events -> statistics)."""
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import click
+
+from ._common import echo_json, echo_table
+
+
+def _read_starts(path):
+    import pandas as pd
+
+    from ..errors import SchemaError
+
+    df = pd.read_csv(path)
+    if "start_frame" not in df.columns:
+        raise SchemaError(f"{path}: missing column 'start_frame' (a starts file has flow_id, start_frame)")
+    if "flow_id" not in df.columns:
+        df["flow_id"] = 0
+    return {int(f): int(s) for f, s in zip(df["flow_id"], df["start_frame"])}
+
+
+@click.command("analyze")
+@click.argument("tracks", type=click.Path(dir_okay=False))
+@click.option("--fps", type=float, default=130.0, show_default=True, help="Frame rate, frames/s.")
+@click.option("--outlet-center", type=(float, float), required=True, help="Outlet centre X Y, track units.")
+@click.option("--outlet-width", type=float, required=True, help="Outlet width D, track units.")
+@click.option("--out", "out", type=click.Path(dir_okay=False), required=True, help="Event table (.parquet or .csv).")
+@click.option("--mass-out", type=click.Path(dir_okay=False), default=None, help="Mass series flow_id, frame, t, mass.")
+@click.option("--y-up", is_flag=True, help="y grows upwards (default: image coordinates, y down).")
+@click.option("--pixel-scale", type=float, default=1.0, show_default=True, help="mm per track unit.")
+@click.option("--diameters", type=(float, float, float), default=(6.0, 7.4, 8.6), show_default=True,
+              help="Grain-class diameters S M L, mm.")
+@click.option("--starts", type=click.Path(dir_okay=False), default=None,
+              help="CSV with flow_id, start_frame (default: the first motion of each flow).")
+@click.option("--key", default=None, help="HDF5 key of the track table.")
+@click.option("--chunk-rows", type=int, default=None, help="Read the file this many rows at a time.")
+@click.option("--by", type=click.Choice(["flow", "frame"]), default="flow", show_default=True,
+              help="With --chunk-rows: chunks of whole flows, or of frame ranges.")
+@click.option("--w-zero", type=float, default=None, help="Zero-flow threshold, m_L/s (default: segment's).")
+@click.option("--min-pause", type=float, default=None, help="Shortest pause, s (default: segment's).")
+@click.option("--strict", is_flag=True, help="Stop at the first bad row instead of skipping its flow.")
+@click.option("--json", "as_json", is_flag=True, help="Print the run report as JSON.")
+@click.option("--progress/--no-progress", default=True, help="Progress bar on chunked reads.")
+def analyze(tracks, fps, outlet_center, outlet_width, out, mass_out, y_up, pixel_scale, diameters, starts, key,
+            chunk_rows, by, w_zero, min_pause, strict, as_json, progress):
+    """Tracked grains -> ejected mass M(t) -> flows, pauses and clogs (event table)."""
+    from .. import events as E
+    from ..io.events import write_events
+    from ..io.mass import write_mass
+    from ..pipeline.analyze import analyze_tracks
+    from ..pipeline.meta import TrackMetadata
+    from ..pipeline.report import PipelineWarning
+
+    meta = TrackMetadata(outlet_center=outlet_center, outlet_width=outlet_width, fps=fps, pixel_scale=pixel_scale,
+                         diameters=diameters, y_up=y_up)
+    for p in (out, mass_out):
+        if p is not None and Path(p).suffix.lower() not in (".parquet", ".pq", ".csv"):
+            from ..errors import DataFileError
+
+            raise DataFileError(f"{p}: unknown output format {Path(p).suffix!r} (use .parquet or .csv)")
+    start_map = _read_starts(starts) if starts else None
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", PipelineWarning)
+        res = analyze_tracks(tracks, meta, starts=start_map, key=key, chunk_rows=chunk_rows, by=by,
+                             w_zero=E.DEFAULT_W_ZERO if w_zero is None else w_zero,
+                             min_pause=E.DEFAULT_MIN_PAUSE if min_pause is None else min_pause,
+                             keep_mass=mass_out is not None, on_error="raise" if strict else "skip",
+                             progress=progress and chunk_rows is not None)
+    for w in caught:
+        if issubclass(w.category, PipelineWarning):
+            click.echo(f"warning: {w.message}", err=True)
+    write_events(res.events, out)
+    if mass_out is not None:
+        write_mass(res.mass, mass_out)
+    rep = res.report.as_dict()
+    if as_json:
+        echo_json(rep)
+    else:
+        echo_table([("flows analysed", rep["n_flows_analysed"], ""), ("flows skipped", rep["n_flows_skipped"], ""),
+                    ("events", len(res.events), "rows"), ("outlet width", meta.outlet_width_dl, "d_L")]
+                   + [(k.replace("_", " "), v, "") for k, v in rep["counters"].items() if v])
+        click.echo(f"events written to {out}" + (f", mass series to {mass_out}" if mass_out else ""))
+    return 0
+
+
+@click.command("stats")
+@click.argument("events", type=click.Path(dir_okay=False))
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@click.option("--plots", "plots", type=click.Path(file_okay=False), default=None,
+              help="Write Fig. 2(b)-(e) per outlet size (and Fig. 1b with --mass) into DIR.")
+@click.option("--mass", "mass_path", type=click.Path(dir_okay=False), default=None,
+              help="Mass series (from analyze --mass-out) for the flow-rate histogram.")
+@click.option("--fps", type=float, default=130.0, show_default=True, help="Frame rate of --mass, frames/s.")
+@click.option("--level", type=float, default=0.95, show_default=True, help="Confidence level.")
+def stats(events, as_json, plots, mass_path, fps, level):
+    """Statistics per outlet size: p, tau_F, tau_P, m_F with intervals, pause shares, four-state comparison."""
+    from ..io.events import read_events
+    from ..pipeline.stats import flow_rate_histogram, flow_statistics
+
+    ev = read_events(events)
+    results = flow_statistics(ev, level=level, source=str(events))
+    out = {"groups": [r.as_dict() for r in results]}
+    mass = None
+    if mass_path is not None:
+        from ..io.mass import read_mass
+
+        mass = read_mass(mass_path)
+        h, e = flow_rate_histogram(mass, fps, events=ev, bins=60)
+        out["flow_rate_histogram"] = {"density": h.tolist(), "edges_mL_per_s": e.tolist()}
+    if plots is not None:
+        from ..io._atomic import atomic_path
+        from ..plots.fig1 import fig1b
+        from ..plots.fig2 import fig2
+
+        d = Path(plots)
+        d.mkdir(parents=True, exist_ok=True)
+        written = []
+        for r in results:
+            tag = "all" if r.outlet_width is None else f"D{r.outlet_width:g}"
+            sub = ev if r.outlet_width is None else ev[ev["outlet_width"] == r.outlet_width]
+            fig = fig2(sub, r.model, title=None if r.outlet_width is None else f"D = {r.outlet_width:g} d_L")
+            with atomic_path(d / f"fig2_{tag}.png") as tmp:
+                fig.savefig(tmp, dpi=120, format="png")
+            written.append(str(d / f"fig2_{tag}.png"))
+        if mass is not None:
+            fig = fig1b(mass, fps=fps, events=ev)
+            with atomic_path(d / "fig1b.png") as tmp:
+                fig.savefig(tmp, dpi=120, format="png")
+            written.append(str(d / "fig1b.png"))
+        out["plots"] = written
+    if as_json:
+        echo_json(out)
+        return 0
+    for g in out["groups"]:
+        click.echo(f"outlet width D = {g['outlet_width_dl']} d_L: {g['n_flows']} flows "
+                   f"({g['n_complete']} complete, {g['n_censored']} censored)")
+        rows = []
+        for name, unit in (("p", ""), ("tau_f", "s"), ("tau_p", "s"), ("m_f", "m_L")):
+            pr = g["parameters"][name]
+            rows.append((name, f"{pr['estimate']:.4g} +- {pr['stderr']:.2g}  [{pr['ci'][0]:.4g}, {pr['ci'][1]:.4g}]",
+                         unit))
+        rows.append((">= 1 pause", f"{g['share_at_least_one_pause']['value']:.3f}", ""))
+        rows.append(("exactly 1 pause", f"{g['share_exactly_one_pause']['value']:.3f}", ""))
+        rows.append(("mean clog time", g["mean_clog_time_s"], "s"))
+        rows.append(("mean mass", g["mean_mass_mL"], "m_L"))
+        comp = g["comparison"]
+        for k in ("clog_time", "mass"):
+            if k in comp:
+                rows.append((f"KS {k} vs four-state", f"{comp[k]['ks']:.3f} (p = {comp[k]['pvalue']:.3g})", ""))
+        echo_table(rows)
+    for p in out.get("plots", []):
+        click.echo(f"plot written to {p}")
+    return 0
+
+
+COMMANDS = [analyze, stats]

@@ -1,0 +1,103 @@
+"""Mass series tables: ``flow_id, frame, t, mass`` (Parquet or CSV), validated in and out.
+
+::
+
+    flow_id  int    the flow
+    frame    int    frame number of the recording; consecutive within a flow
+    t        float  s since the flow's start (t = 0 at its first row)
+    mass     float  m_L, ejected mass since the start (M = 0 at the first row; may decrease)
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..errors import DataFileError, SchemaError
+from ._atomic import atomic_path
+
+__all__ = ["MASS_COLUMNS", "validate_mass", "read_mass", "write_mass"]
+
+#: Columns of a mass series table, in order.
+MASS_COLUMNS: tuple[str, ...] = ("flow_id", "frame", "t", "mass")
+
+
+def validate_mass(mass: pd.DataFrame, *, source: str = "mass") -> pd.DataFrame:
+    """Check a mass series table; returns it sorted by ``flow_id, frame`` with canonical dtypes.
+
+    Raises
+    ------
+    SchemaError
+        Naming the missing column, or the first row with a NaN, a non-integer id or frame, or a
+        frame that does not follow the previous one of its flow.
+
+    Examples
+    --------
+    >>> ms = pd.DataFrame({"flow_id": [0, 0], "frame": [5, 6], "t": [0.0, 1 / 130], "mass": [0.0, 0.4]})
+    >>> validate_mass(ms)["frame"].tolist()
+    [5, 6]
+    """
+    if not isinstance(mass, pd.DataFrame):
+        raise SchemaError(f"{source}: expected a pandas DataFrame, got {type(mass).__name__}")
+    missing = [c for c in MASS_COLUMNS if c not in mass.columns]
+    if missing:
+        raise SchemaError(f"{source}: missing column(s) {', '.join(missing)}; a mass series needs "
+                          f"{', '.join(MASS_COLUMNS)}")
+    df = mass[list(MASS_COLUMNS)].reset_index(drop=True)
+    out = {}
+    for col in MASS_COLUMNS:
+        v = pd.to_numeric(df[col], errors="coerce").to_numpy(float)
+        bad = ~np.isfinite(v)
+        if col in ("flow_id", "frame"):
+            bad |= v != np.round(v)
+        if bad.any():
+            pos = int(np.flatnonzero(bad)[0])
+            what = "an integer" if col in ("flow_id", "frame") else "a finite number"
+            raise SchemaError(f"{source}: row {pos}: column {col!r} must be {what}, got {df[col].iloc[pos]!r}")
+        out[col] = v.astype(np.int64) if col in ("flow_id", "frame") else v
+    df = pd.DataFrame(out)
+    df = df.sort_values(["flow_id", "frame"], kind="stable").reset_index(drop=True)
+    fid, fr = df["flow_id"].to_numpy(), df["frame"].to_numpy()
+    same = np.r_[False, fid[1:] == fid[:-1]]
+    bad = same & (np.r_[0, np.diff(fr)] != 1)
+    if bad.any():
+        pos = int(np.flatnonzero(bad)[0])
+        raise SchemaError(f"{source}: row {pos} (flow_id={fid[pos]}): column 'frame': frames of a flow must be "
+                          f"consecutive ({fr[pos - 1]} is followed by {fr[pos]})")
+    return df
+
+
+def read_mass(path) -> pd.DataFrame:
+    """Read a mass series table from ``.parquet`` or ``.csv`` and validate it."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataFileError(f"{path}: no such file")
+    suffix = path.suffix.lower()
+    try:
+        if suffix in {".parquet", ".pq"}:
+            df = pd.read_parquet(path)
+        elif suffix == ".csv":
+            df = pd.read_csv(path)
+        else:
+            raise DataFileError(f"{path}: unknown mass-series format {path.suffix!r} (use .parquet or .csv)")
+    except DataFileError:
+        raise
+    except Exception as exc:
+        raise DataFileError(f"{path}: not a readable mass series ({type(exc).__name__}; truncated?)") from None
+    return validate_mass(df, source=str(path))
+
+
+def write_mass(mass: pd.DataFrame, path) -> Path:
+    """Validate ``mass`` and write it atomically to ``.parquet`` or ``.csv``; returns the path."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in {".parquet", ".pq", ".csv"}:
+        raise DataFileError(f"{path}: unknown mass-series format {path.suffix!r} (use .parquet or .csv)")
+    df = validate_mass(mass)
+    with atomic_path(path) as tmp:
+        if suffix == ".csv":
+            df.to_csv(tmp, index=False)
+        else:
+            df.to_parquet(tmp, index=False)
+    return path
