@@ -10,7 +10,7 @@ from .detect import ArchFinder
 from .features import FEATURE_NAMES, arch_features
 from .geometry import Outlet
 
-__all__ = ["find_arches", "ARCH_COLUMNS", "FRAME_CHOICES"]
+__all__ = ["find_arches", "read_arch_table", "write_arch_table", "ARCH_COLUMNS", "FRAME_CHOICES"]
 
 #: Columns of the table :func:`find_arches` returns, in order (pass-through columns follow).
 ARCH_COLUMNS: tuple[str, ...] = (
@@ -164,3 +164,86 @@ def _typed(out: pd.DataFrame) -> pd.DataFrame:
 
 def _empty() -> pd.DataFrame:
     return _typed(pd.DataFrame({c: pd.Series([], dtype=object) for c in ARCH_COLUMNS}))
+
+
+_LIST_COLUMNS = ("arch_particles", "angles", "arch_u", "arch_v", "arch_diameter")
+
+
+def write_arch_table(arches: pd.DataFrame, path) -> "Path":
+    """Write an arch table atomically: ``.parquet`` (list columns native) or ``.csv`` (lists as JSON).
+
+    Returns
+    -------
+    pathlib.Path
+        The path written.
+    """
+    import json
+    from pathlib import Path
+
+    from ..errors import DataFileError
+    from ..io._atomic import atomic_path
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".parquet", ".pq", ".csv"):
+        raise DataFileError(f"{path}: unknown arch-table format {path.suffix!r} (use .parquet or .csv)")
+    with atomic_path(path) as tmp:
+        if suffix == ".csv":
+            out = arches.copy()
+            for c in _LIST_COLUMNS:
+                if c in out.columns:
+                    out[c] = [json.dumps(list(map(_plain, v))) for v in out[c]]
+            out.to_csv(tmp, index=False)
+        else:
+            arches.to_parquet(tmp, index=False)
+    return path
+
+
+def _plain(x):
+    return int(x) if isinstance(x, (np.integer, int)) else float(x)
+
+
+def read_arch_table(path) -> pd.DataFrame:
+    """Read an arch table written by :func:`write_arch_table` (or ``hopperflow arches``).
+
+    Raises
+    ------
+    DataFileError
+        Missing, unknown or unreadable file.
+    SchemaError
+        Not an arch table (no ``status`` column: a snapshot table, say).
+    """
+    import json
+    from pathlib import Path
+
+    from ..errors import DataFileError, SchemaError
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataFileError(f"{path}: no such file")
+    suffix = path.suffix.lower()
+    try:
+        if suffix in (".parquet", ".pq"):
+            df = pd.read_parquet(path)
+        elif suffix == ".csv":
+            df = pd.read_csv(path)
+        else:
+            raise DataFileError(f"{path}: unknown arch-table format {path.suffix!r} (use .parquet or .csv)")
+    except DataFileError:
+        raise
+    except Exception as exc:  # many reader errors for a file that is not a table
+        raise DataFileError(f"{path}: not a readable arch table ({type(exc).__name__}: {exc})".splitlines()[0]) from None
+    missing = [c for c in ("event_id", "status") if c not in df.columns]
+    if missing:
+        hint = " (this looks like a snapshot table: run `hopperflow arches` on it first)" if "particle" in df.columns else ""
+        raise SchemaError(f"{path}: missing column(s) {', '.join(missing)}; not an arch table{hint}")
+    if suffix == ".csv":
+        for c in _LIST_COLUMNS:
+            if c in df.columns:
+                df[c] = [json.loads(v) if isinstance(v, str) else [] for v in df[c]]
+        if "outcome" in df.columns:
+            df["outcome"] = df["outcome"].astype(object).where(df["outcome"].notna(), None)
+        for c in ("left_support", "right_support", "detail"):
+            if c in df.columns:
+                df[c] = df[c].fillna("")
+    return df

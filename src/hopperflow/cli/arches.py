@@ -1,0 +1,186 @@
+"""``hopperflow arches`` (the arch of every stop, Fig. 4) and ``hopperflow predict-clog``."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+import numpy as np
+
+from ..errors import DataFileError, ParameterError
+from ._common import echo_json, echo_table
+
+
+def _outlet_from(meta_path, center, width, y_up, wall_angle):
+    from ..arches.geometry import Outlet
+
+    meta = {}
+    if meta_path is not None:
+        try:
+            meta = json.loads(Path(meta_path).read_text())
+        except FileNotFoundError:
+            raise DataFileError(f"{meta_path}: no such file") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise DataFileError(f"{meta_path}: not a JSON file ({exc})".splitlines()[0]) from None
+    if center is None:
+        center = meta.get("outlet_center")
+    if width is None:
+        width = meta.get("outlet_width")
+    if center is None or width is None:
+        raise ParameterError("give --outlet-center X Y and --outlet-width D (or --meta META.json with "
+                             "outlet_center and outlet_width)")
+    if not y_up and meta.get("y_up") is True:
+        y_up = True
+    return Outlet(center=tuple(center), width=width, y_up=y_up, wall_angle=wall_angle)
+
+
+@click.command("arches")
+@click.argument("snapshots", type=click.Path(dir_okay=False))
+@click.option("--outlet-center", nargs=2, type=float, default=None, metavar="X Y",
+              help="Outlet centre in the snapshots' coordinates (length unit of the data).")
+@click.option("--outlet-width", type=float, default=None, metavar="D", help="Outlet width, length unit of the data.")
+@click.option("--meta", "meta_path", type=click.Path(dir_okay=False), default=None,
+              help="meta.json of a virtual-hopper run: outlet_center, outlet_width, y_up (options override it).")
+@click.option("--y-up", is_flag=True, help="Coordinates have y up (default: image coordinates, y down).")
+@click.option("--wall-angle", type=float, default=0.0, show_default=True,
+              help="Degrees above horizontal of the supports (0: flat floor; a wedge of half-angle b: 90-b).")
+@click.option("--definition", type=click.Choice(["contact", "mutual_stability"]), default="contact",
+              show_default=True, help="Arch definition (docs/arches.md).")
+@click.option("--contact-tol", type=float, default=0.05, show_default=True,
+              help="Relative contact tolerance on the sum of radii.")
+@click.option("--overlap-tol", type=float, default=0.1, show_default=True,
+              help="Relative overlap beyond which a frame is rejected (status 'overlap').")
+@click.option("--search-radius", type=float, default=None, help="Only grains this close to the outlet centre "
+              "(length unit; default D/2 + 5 largest diameters).")
+@click.option("--frame", "frame", type=click.Choice(["first", "last", "all"]), default="first", show_default=True,
+              help="Which frame(s) of each event to analyse.")
+@click.option("--events", "events_path", type=click.Path(dir_okay=False), default=None,
+              help="Event table to take pause durations from (snapshots must carry flow_id and segment).")
+@click.option("--key", default=None, help="HDF5 node or group of the snapshot table.")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False), required=True,
+              help="Arch table to write (.parquet, or .csv with lists as JSON).")
+@click.option("--plots", "plots_dir", type=click.Path(file_okay=False), default=None,
+              help="Write Fig. 4(b)-(d) as fig4b.png, fig4c.png, fig4d.png into DIR.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object.")
+def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_angle, definition, contact_tol,
+               overlap_tol, search_radius, frame, events_path, key, out_path, plots_dir, as_json):
+    """Find and measure the arch over the outlet at every stop in SNAPSHOTS (one row per event)."""
+    from ..arches.compare import attach_pause_durations, contrast_features
+    from ..arches.table import find_arches, write_arch_table
+    from ..io.snapshots import read_snapshots
+
+    outlet = _outlet_from(meta_path, outlet_center, outlet_width, y_up, wall_angle)
+    snaps = read_snapshots(snapshots, key=key)
+    table = find_arches(snaps, outlet, frame=frame, definition=definition, contact_tol=contact_tol,
+                        overlap_tol=overlap_tol, search_radius=search_radius, source=str(snapshots))
+    if events_path is not None:
+        from ..io.events import read_events
+
+        table = attach_pause_durations(table, read_events(events_path))
+    write_arch_table(table, out_path)
+    status = {k: int(v) for k, v in table["status"].value_counts().items()}
+    summary = {"events": int(table["event_id"].nunique()), "rows": int(len(table)), "status": status,
+               "out": str(out_path)}
+    labelled = table[(table["status"] == "ok") & table["outcome"].isin(["pause", "clog"])]
+    if len(labelled):
+        con = contrast_features(table, features=("n_grains", "width", "height", "angle_min", "angle_std"))
+        summary["pause_vs_clog"] = {r.feature: {"mean_pause": r.mean_pause, "mean_clog": r.mean_clog,
+                                                "difference": r.difference, "se": r.se} for r in con.itertuples()}
+    if plots_dir is not None:
+        from ..plots.fig4 import fig4
+
+        if labelled["outcome"].nunique() < 2:
+            raise ParameterError("--plots needs arches of both outcomes (an 'outcome' column with pauses and clogs)")
+        d = Path(plots_dir)
+        d.mkdir(parents=True, exist_ok=True)
+        for name, fig in fig4(table).items():
+            fig.savefig(d / f"{name}.png", dpi=150)
+        summary["plots"] = str(d)
+    if as_json:
+        echo_json(summary)
+        return
+    rows = [("events", summary["events"], ""), ("rows", summary["rows"], "")]
+    rows += [(f"status {k}", v, "") for k, v in status.items()]
+    for feat, r in summary.get("pause_vs_clog", {}).items():
+        rows.append((f"{feat} pause/clog", f"{r['mean_pause']:.4g} / {r['mean_clog']:.4g} (diff {r['difference']:+.3g}"
+                     f" +- {r['se']:.2g})", ""))
+    echo_table(rows)
+    click.echo(f"arch table written to {out_path}")
+    bad = {k: v for k, v in status.items() if k != "ok"}
+    if bad:
+        click.echo("events without an arch are kept with their status (see the 'detail' column)")
+
+
+@click.command("predict-clog")
+@click.argument("arches", type=click.Path(dir_okay=False))
+@click.option("--train", "train_path", type=click.Path(dir_okay=False), default=None,
+              help="Labelled arch table to fit on; without it, ARCHES is cross-validated.")
+@click.option("--features", default=None, help="Comma-separated feature columns (default: "
+              "n_grains,width,height,angle_min,angle_std,angle_max,n_defects,aspect_ratio).")
+@click.option("--folds", type=int, default=5, show_default=True, help="Stratified cross-validation folds.")
+@click.option("--bootstrap", type=int, default=1000, show_default=True, help="Bootstrap resamples of the AUC interval.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the folds and the bootstrap.")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False), default=None,
+              help="Write per-event probabilities of a permanent clog (.parquet or .csv).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def predict_clog(arches, train_path, features, folds, bootstrap, seed, out_path, as_json):
+    """Probability that each stop in ARCHES (an arch table) is a permanent clog, from its arch.
+
+    With --train, a logistic regression fitted on TRAIN predicts ARCHES (the early warning).
+    Without, ARCHES (with known outcomes) is cross-validated: ROC AUC with a confidence interval
+    and the weights, for a logistic regression and a linear SVM.
+    """
+    import pandas as pd
+
+    from ..arches.classify import DEFAULT_FEATURES, ClogPredictor, evaluate_classifiers
+    from ..arches.table import read_arch_table
+    from ..io._atomic import atomic_path
+
+    feats = DEFAULT_FEATURES if features is None else tuple(f.strip() for f in features.split(",") if f.strip())
+    table = read_arch_table(arches)
+    summary: dict = {}
+    if train_path is not None:
+        model = ClogPredictor(features=feats).fit(read_arch_table(train_path))
+        p = model.predict_proba(table)
+        out = table[["event_id", "frame", "status"]].copy() if "frame" in table.columns else \
+            table[["event_id", "status"]].copy()
+        out["p_clog"] = p
+        summary = {"mode": "predict", "events": int(len(out)), "predicted": int(np.isfinite(p).sum()),
+                   "mean_p_clog": float(np.nanmean(p)) if np.isfinite(p).any() else None,
+                   "weights": model.weights.to_dict()}
+    else:
+        reports = evaluate_classifiers(table, features=feats, n_splits=folds, n_bootstrap=bootstrap, seed=seed)
+        logi = reports["logistic"]
+        out = logi.scores.copy()
+        out["p_clog"] = 1.0 / (1.0 + np.exp(-out["score"].to_numpy()))
+        out["svm_score"] = reports["svm"].scores["score"].to_numpy()
+        summary = {"mode": "cross-validate", "n_pause": logi.n_pause, "n_clog": logi.n_clog,
+                   "confidence": logi.confidence,
+                   "models": {m: {"auc": r.auc, "auc_ci": list(r.auc_ci), "weights": r.weights.to_dict()}
+                              for m, r in reports.items()}}
+    if out_path is not None:
+        path = Path(out_path)
+        if path.suffix.lower() not in (".parquet", ".pq", ".csv"):
+            raise DataFileError(f"{path}: unknown format {path.suffix!r} (use .parquet or .csv)")
+        with atomic_path(path) as tmp:
+            (out.to_csv(tmp, index=False) if path.suffix.lower() == ".csv" else out.to_parquet(tmp, index=False))
+        summary["out"] = str(path)
+    if as_json:
+        echo_json(summary)
+        return
+    if summary["mode"] == "predict":
+        echo_table([("events", summary["events"], ""), ("predicted", summary["predicted"], ""),
+                    ("mean P(clog)", summary["mean_p_clog"] if summary["mean_p_clog"] is not None else "n/a", "")])
+    else:
+        rows = [("pauses", summary["n_pause"], ""), ("clogs", summary["n_clog"], "")]
+        for m, r in summary["models"].items():
+            rows.append((f"{m} ROC AUC", f"{r['auc']:.3f} [{r['auc_ci'][0]:.3f}, {r['auc_ci'][1]:.3f}] "
+                         f"({100 * summary['confidence']:.0f}% CI)", ""))
+            for f, w in r["weights"].items():
+                rows.append((f"  {m} weight {f}", float(w), ""))
+        echo_table(rows)
+    if out_path is not None:
+        click.echo(f"probabilities written to {out_path}")
+
+
+COMMANDS = [arches_cmd, predict_clog]
