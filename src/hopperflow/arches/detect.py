@@ -370,10 +370,15 @@ def _contact_chain(u, v, nbrs, sup):
     left_on, lfu, lfv, lt = sup[-1]
     right_on = sup[1][0]
     comp = _components(n, nbrs)
-    spanning = np.intersect1d(comp[left_on], comp[right_on])
-    if spanning.size == 0:
+    n_comp = int(comp.max()) + 1
+    has_left = np.zeros(n_comp, bool)
+    has_right = np.zeros(n_comp, bool)
+    has_left[comp[left_on]] = True
+    has_right[comp[right_on]] = True
+    spanning = has_left & has_right
+    if not spanning.any():
         return None, "no_arch", "no chain of touching grains connects the two supports"
-    cand = np.flatnonzero(left_on & np.isin(comp, spanning))
+    cand = np.flatnonzero(left_on & spanning[comp])
     # innermost left-support grain: smallest position along the support (<= 0: on the corner),
     # ties broken by the lower centre
     order = np.lexsort((v[cand], lt[cand]))

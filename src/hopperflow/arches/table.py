@@ -26,7 +26,7 @@ FRAME_CHOICES: tuple[str, ...] = ("first", "last", "all")
 
 def find_arches(snapshots: pd.DataFrame, outlet: Outlet, *, frame: str = "first", definition: str = "contact",
                 contact_tol: float = 0.05, overlap_tol: float = 0.1, search_radius: float | None = None,
-                source: str = "snapshots") -> pd.DataFrame:
+                source: str = "snapshots", validate: bool = True) -> pd.DataFrame:
     """Find and measure the arch of every event in a snapshot table.
 
     Parameters
@@ -42,6 +42,9 @@ def find_arches(snapshots: pd.DataFrame, outlet: Outlet, *, frame: str = "first"
         See :class:`ArchFinder`.
     source : str
         Name of the table in error messages.
+    validate : bool
+        Validate the table (default).  False skips it for a table that comes straight from
+        :func:`hopperflow.io.snapshots.read_snapshots` or ``validate_snapshots``.
 
     Returns
     -------
@@ -71,7 +74,7 @@ def find_arches(snapshots: pd.DataFrame, outlet: Outlet, *, frame: str = "first"
         raise ParameterError(f"parameter 'frame' must be one of {', '.join(FRAME_CHOICES)}, got {frame!r}")
     finder = ArchFinder(outlet, definition=definition, contact_tol=contact_tol, overlap_tol=overlap_tol,
                         search_radius=search_radius)
-    df = validate_snapshots(snapshots, source=source)
+    df = validate_snapshots(snapshots, source=source) if validate else snapshots
     ev = df["event_id"].to_numpy()
     fr = df["frame"].to_numpy()
     n = len(df)
@@ -97,7 +100,7 @@ def find_arches(snapshots: pd.DataFrame, outlet: Outlet, *, frame: str = "first"
     y = df["y"].to_numpy()
     d = df["diameter"].to_numpy()
     pid = df["particle"].to_numpy()
-    outcome = df["outcome"].to_numpy()
+    outcome = dict(zip(starts.tolist(), df["outcome"].iloc[starts].tolist()))
     pdur = df["pause_duration"].to_numpy()
     records = []
     for a, b in zip(starts.tolist(), ends.tolist()):
@@ -114,7 +117,7 @@ def find_arches(snapshots: pd.DataFrame, outlet: Outlet, *, frame: str = "first"
         rec["max_angle_particle"] = int(arch.particles[k]) if k >= 0 else -1
         rec["arch_particles"] = [int(p) for p in arch.particles]
         rec["left_support"], rec["right_support"] = arch.supports
-        rec["outcome"] = outcome[a]
+        rec["outcome"] = outcome[a] if isinstance(outcome[a], str) else None
         rec["pause_duration"] = float(pdur[a])
         rec["outlet_width"] = outlet.width
         rec["definition"] = definition

@@ -72,7 +72,8 @@ def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_ang
     outlet = _outlet_from(meta_path, outlet_center, outlet_width, y_up, wall_angle)
     snaps = read_snapshots(snapshots, key=key)
     table = find_arches(snaps, outlet, frame=frame, definition=definition, contact_tol=contact_tol,
-                        overlap_tol=overlap_tol, search_radius=search_radius, source=str(snapshots))
+                        overlap_tol=overlap_tol, search_radius=search_radius, source=str(snapshots),
+                        validate=False)
     if events_path is not None:
         from ..io.events import read_events
 

@@ -50,9 +50,10 @@ def _row(df: pd.DataFrame, pos: int) -> str:
 def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") -> pd.DataFrame:
     """Check a snapshot table and return it in canonical form.
 
-    Canonical form: the required columns first (integer ids, float positions), ``outcome`` as
-    'pause' / 'clog' / None (all None when the column is missing), ``pause_duration`` as float
-    (all NaN when missing), then any other column; rows sorted by ``event_id, frame, particle``.
+    Canonical form: the required columns first (integer ids, float positions), ``outcome`` as a
+    categorical of 'pause' / 'clog' (missing = unknown, all missing when the column is absent),
+    ``pause_duration`` as float (all NaN when absent), then any other column; rows sorted by
+    ``event_id, frame, particle``.
 
     Parameters
     ----------
@@ -90,7 +91,9 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
     if missing:
         raise SchemaError(f"{source}: missing column(s) {', '.join(missing)}; a snapshot table needs "
                           f"{', '.join(SNAPSHOT_COLUMNS)}")
-    df = df.reset_index(drop=True).copy()
+    df = df.reset_index(drop=True)  # a view of the same data, positions as row numbers
+    n = len(df)
+    cols: dict[str, np.ndarray] = {}
     for col in ("event_id", "frame", "particle"):
         raw = df[col]
         vals = pd.to_numeric(raw, errors="coerce").to_numpy(float)
@@ -98,33 +101,40 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
         if bad.any():
             pos = int(np.flatnonzero(bad)[0])
             raise SchemaError(f"{source}: {_row(df, pos)}: column {col!r} must be an integer, got {raw.iloc[pos]!r}")
-        df[col] = vals.astype(np.int64)
+        cols[col] = vals.astype(np.int64)
     for col in ("x", "y", "diameter"):
         raw = df[col]
         vals = pd.to_numeric(raw, errors="coerce").to_numpy(float)
-        bad = np.isnan(vals) & raw.notna().to_numpy()
-        if bad.any():
-            pos = int(np.flatnonzero(bad)[0])
-            raise SchemaError(f"{source}: {_row(df, pos)}: column {col!r} must be a number, got {raw.iloc[pos]!r}")
-        df[col] = vals
-    dia = df["diameter"].to_numpy()
-    bad = dia <= 0
+        nan = np.isnan(vals)
+        if nan.any():
+            bad = nan & raw.notna().to_numpy()
+            if bad.any():
+                pos = int(np.flatnonzero(bad)[0])
+                raise SchemaError(f"{source}: {_row(df, pos)}: column {col!r} must be a number, got {raw.iloc[pos]!r}")
+        cols[col] = vals
+    bad = cols["diameter"] <= 0
     if bad.any():
         pos = int(np.flatnonzero(bad)[0])
-        raise SchemaError(f"{source}: {_row(df, pos)}: column 'diameter' must be > 0, got {dia[pos]!r}")
+        raise SchemaError(f"{source}: {_row(df, pos)}: column 'diameter' must be > 0, got {cols['diameter'][pos]!r}")
 
+    # outcome as codes: 0 pause, 1 clog, -1 unknown
     if "outcome" in df.columns:
         raw = df["outcome"]
-        text = raw.astype(object).where(raw.notna(), None)
-        text = text.map(lambda s: None if s is None or (isinstance(s, str) and s.strip() == "") else str(s).strip().lower())
-        bad = ~text.isin(list(OUTCOMES)).to_numpy() & text.notna().to_numpy()
-        if bad.any():
-            pos = int(np.flatnonzero(bad)[0])
-            raise SchemaError(f"{source}: {_row(df, pos)}: column 'outcome' must be 'pause' or 'clog' (or empty "
-                              f"for unknown), got {raw.iloc[pos]!r}")
-        df["outcome"] = text.to_numpy(dtype=object)
+        codes, uniques = pd.factorize(raw, use_na_sentinel=True)  # missing -> -1
+        table = []
+        for k, value in enumerate(uniques):
+            text = str(value).strip().lower() if value is not None else ""
+            if text in ("", "nan", "none"):
+                table.append(-1)
+            elif text in OUTCOMES:
+                table.append(OUTCOMES.index(text))
+            else:
+                pos = int(np.flatnonzero(codes == k)[0])
+                raise SchemaError(f"{source}: {_row(df, pos)}: column 'outcome' must be 'pause' or 'clog' (or empty "
+                                  f"for unknown), got {raw.iloc[pos]!r}")
+        outcome = np.array(table + [-1], np.int64)[codes]
     else:
-        df["outcome"] = np.full(len(df), None, dtype=object)
+        outcome = np.full(n, -1, np.int64)
     if "pause_duration" in df.columns:
         raw = df["pause_duration"]
         vals = pd.to_numeric(raw, errors="coerce").to_numpy(float)
@@ -133,38 +143,52 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
             pos = int(np.flatnonzero(bad)[0])
             raise SchemaError(f"{source}: {_row(df, pos)}: column 'pause_duration' must be a finite number "
                               f">= 0 s or empty, got {raw.iloc[pos]!r}")
-        df["pause_duration"] = vals
+        pdur = vals
     else:
-        df["pause_duration"] = np.full(len(df), np.nan)
+        pdur = np.full(n, np.nan)
 
-    df = df.sort_values(["event_id", "frame", "particle"], kind="stable").reset_index(drop=True)
-    key = df[["event_id", "frame", "particle"]].to_numpy()
-    dup = np.zeros(len(df), bool)
-    if len(df) > 1:
+    key = np.column_stack([cols["event_id"], cols["frame"], cols["particle"]])
+    order = None
+    if n > 1:
+        srt = np.lexsort(key.T[::-1])
+        if (np.diff(srt) != 1).any():  # sort only if needed (a large table usually comes sorted)
+            order = srt
+            key = key[order]
+    pick = (lambda a: a) if order is None else (lambda a: a[order])
+    dup = np.zeros(n, bool)
+    if n > 1:
         dup[1:] = (key[1:] == key[:-1]).all(axis=1)
     if dup.any():
         pos = int(np.flatnonzero(dup)[0])
-        raise SchemaError(f"{source}: {_row(df, pos)}: duplicate (event_id, frame, particle); each grain "
+        orig = pos if order is None else int(order[pos])
+        raise SchemaError(f"{source}: {_row(df, orig)}: duplicate (event_id, frame, particle); each grain "
                           "appears once per frame")
-    ev = df["event_id"].to_numpy()
-    first = np.ones(len(df), bool)
-    if len(df) > 1:
+    outcome = pick(outcome)
+    pdur = pick(pdur)
+    ev = key[:, 0]
+    first = np.ones(n, bool)
+    if n > 1:
         first[1:] = ev[1:] != ev[:-1]
-    for col in ("outcome", "pause_duration"):
-        vals = df[col].to_numpy()
-        start = np.maximum.accumulate(np.where(first, np.arange(len(df)), 0))
+    start = np.maximum.accumulate(np.where(first, np.arange(n), 0)) if n else np.zeros(0, np.int64)
+    for col, vals in (("outcome", outcome), ("pause_duration", pdur)):
         ref = vals[start]
-        if col == "outcome":
-            differ = np.array([a != b for a, b in zip(vals, ref)], bool) if len(df) else np.zeros(0, bool)
-        else:
-            differ = ~((vals == ref) | (np.isnan(vals) & np.isnan(ref)))
+        differ = ~((vals == ref) | (np.isnan(vals) & np.isnan(ref))) if vals.dtype.kind == "f" else vals != ref
         if differ.any():
             pos = int(np.flatnonzero(differ)[0])
-            raise SchemaError(f"{source}: {_row(df, pos)}: column {col!r} must be the same for every row of an "
-                              f"event (got {vals[pos]!r}, the event's first row has {ref[pos]!r})")
-    cols = list(SNAPSHOT_COLUMNS) + ["outcome", "pause_duration"]
-    cols += [c for c in df.columns if c not in cols]
-    return df[cols]
+            orig = pos if order is None else int(order[pos])
+            orig_first = int(start[pos]) if order is None else int(order[start[pos]])
+            raise SchemaError(f"{source}: {_row(df, orig)}: column {col!r} must be the same for every row of an "
+                              f"event (got {df[col].iloc[orig]!r}, the event's first row has "
+                              f"{df[col].iloc[orig_first]!r})")
+    out = {c: pick(cols[c]) for c in SNAPSHOT_COLUMNS}
+    out["outcome"] = pd.Categorical.from_codes(outcome, categories=list(OUTCOMES))
+    out["pause_duration"] = pdur
+    result = pd.DataFrame(out)
+    extra = [c for c in df.columns if c not in out]
+    if extra:
+        rest = df[extra] if order is None else df[extra].take(order)
+        result = pd.concat([result, rest.reset_index(drop=True)], axis=1)
+    return result
 
 
 def _read_hdf(path: Path, key: str | None) -> pd.DataFrame:
