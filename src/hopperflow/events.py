@@ -23,9 +23,10 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .errors import SchemaError
+from .errors import ParameterError, SchemaError
 
-__all__ = ["EVENT_COLUMNS", "KINDS", "validate_events", "empty_events"]
+__all__ = ["EVENT_COLUMNS", "KINDS", "validate_events", "empty_events", "segment", "summarize_events",
+           "flow_rate", "DEFAULT_W_ZERO", "DEFAULT_MIN_PAUSE", "DEFAULT_END_QUIET", "DEFAULT_MIN_FLOW_MASS"]
 
 #: The required columns of an event table, in order.
 EVENT_COLUMNS: tuple[str, ...] = ("flow_id", "segment", "kind", "start", "duration", "mass")
@@ -100,7 +101,7 @@ def validate_events(events: pd.DataFrame, *, source: str = "events") -> pd.DataF
     >>> ev = pd.DataFrame({"flow_id": [0, 0, 0], "segment": [0, 1, 2],
     ...                    "kind": ["flow", "pause", "flow"], "start": [0.0, 0.5, 1.5],
     ...                    "duration": [0.5, 1.0, 0.2], "mass": [40.0, 0.0, 15.0]})
-    >>> validate_events(ev)["censored"].any()
+    >>> bool(validate_events(ev)["censored"].any())
     False
     """
     if not isinstance(events, pd.DataFrame):
@@ -191,3 +192,351 @@ def validate_events(events: pd.DataFrame, *, source: str = "events") -> pd.DataF
         )
     cols = list(EVENT_COLUMNS) + ["censored"] + [c for c in df.columns if c not in EVENT_COLUMNS and c != "censored"]
     return df[cols]
+
+
+# ============================================================================================
+# Segmentation of sampled mass series into events
+# ============================================================================================
+#: Default zero-flow threshold on the flow rate W, m_L/s: a frame whose W (slope of the five-frame
+#: parabola) is below this is a zero-flow frame.  The paper does not give it; 4 m_L/s is about
+#: 5% of the steady flow rate at D = 3.86 d_L, half a small grain (0.49 m_L) per five-frame window
+#: at 130 fps (38 ms), and above the flow-rate jitter of a pause.
+DEFAULT_W_ZERO: float = 4.0
+#: Default shortest pause, s: a zero-flow interval shorter than this, followed by flow, is a
+#: flicker inside the flow, not a pause.  The paper does not give it; 0.1 s is 13 frames at 130 fps.
+DEFAULT_MIN_PAUSE: float = 0.1
+#: The flow is over when no mass passes for this long, s (the experiment's definition).
+DEFAULT_END_QUIET: float = 5.0
+#: Default mass a restart must pass to end a zero-flow interval, m_L.  In the model (and in
+#: experiments, where a stalled arch shifts) a pause has brief spurts of W above the threshold
+#: that pass a fraction of a grain; they are not flow.  3 m_L (three large grains) lies in the
+#: gap between the masses of such spurts (0.1 - 1 m_L) and of real flow segments (10 - 100 m_L).
+DEFAULT_MIN_FLOW_MASS: float = 3.0
+
+
+def _segment_settings(fps, w_zero, min_pause, end_quiet, min_flow_mass=DEFAULT_MIN_FLOW_MASS) -> dict:
+    from ._validate import real
+
+    fps = real("fps", fps, positive=True)
+    min_flow_mass = real("min_flow_mass", min_flow_mass, nonnegative=True)
+    w_zero = real("w_zero", w_zero, positive=True)
+    min_pause = real("min_pause", min_pause, nonnegative=True)
+    end_quiet = real("end_quiet", end_quiet, positive=True)
+    l_min = max(1, int(np.ceil(min_pause * fps - 1e-9)))
+    l_end = max(1, int(np.ceil(end_quiet * fps - 1e-9)))
+    if l_end <= l_min:
+        raise ParameterError(
+            f"parameter 'end_quiet' ({end_quiet} s) must be longer than 'min_pause' ({min_pause} s)"
+        )
+    return {"fps": fps, "w_zero": w_zero, "w_zero_value": w_zero, "min_pause": min_pause,
+            "end_quiet": end_quiet, "l_min": l_min, "l_end": l_end, "min_flow_mass": min_flow_mass}
+
+
+def flow_rate(mass, fps: float = 130.0) -> np.ndarray:
+    """Flow rate W(t) of a sampled mass series: slope of a parabola fitted to five frames.
+
+    Parameters
+    ----------
+    mass : array_like
+        Ejected mass M at frames 0, 1, ..., n-1, m_L.
+    fps : float
+        Frame rate, 1/s.
+
+    Returns
+    -------
+    numpy.ndarray
+        W at every frame, m_L/s; NaN at the first two and last two frames (no centred window).
+
+    Notes
+    -----
+    For the centred window k-2..k+2 the least-squares parabola's slope at k equals the
+    least-squares line's, ``(2 (M[k+2] - M[k-2]) + M[k+1] - M[k-1]) fps / 10``, which is the
+    formula used (the same arithmetic as the compiled segmentation).
+
+    Examples
+    --------
+    >>> flow_rate(0.5 * np.arange(7.0) ** 2, fps=1.0)[2:5]
+    array([2., 3., 4.])
+    """
+    m = np.asarray(mass, float)
+    fps = float(fps)
+    w = np.full(m.shape, np.nan)
+    if m.size >= 5:
+        w[2:-2] = (2.0 * (m[4:] - m[:-4]) + (m[3:-1] - m[1:-3])) * fps / 10.0
+    return w
+
+
+def _events_from_arrays(gid0, nseg, o_start, o_len, o_mass, cens, fps, *, extra=None, flow_ids=None):
+    """Assemble an event table from per-flow segment buffers (private, shared with the simulator)."""
+    n, cap = o_start.shape
+    nseg = np.asarray(nseg, np.int64)
+    extra = extra or {}
+    keep = np.minimum(nseg, cap)
+    if extra:
+        keep = keep.copy()
+        keep[list(extra)] = 0
+    mask = np.arange(cap)[None, :] < keep[:, None]
+    rows_flow = np.broadcast_to(np.arange(n)[:, None], (n, cap))[mask]
+    seg = np.broadcast_to(np.arange(cap)[None, :], (n, cap))[mask]
+    start = o_start[mask]
+    length = o_len[mask]
+    mass = o_mass[mask]
+    if extra:
+        fl, sg, st, ln, ms = [rows_flow], [seg], [start], [length], [mass]
+        for i, arrays in extra.items():
+            e_start, e_len, e_mass = arrays[0][0], arrays[1][0], arrays[2][0]
+            k = int(nseg[i])
+            fl.append(np.full(k, i))
+            sg.append(np.arange(k))
+            st.append(e_start[:k])
+            ln.append(e_len[:k])
+            ms.append(e_mass[:k])
+        rows_flow, seg, start, length, mass = (np.concatenate(v) for v in (fl, sg, st, ln, ms))
+        order = np.lexsort((seg, rows_flow))
+        rows_flow, seg, start, length, mass = (v[order] for v in (rows_flow, seg, start, length, mass))
+    ids = (np.asarray(flow_ids, np.int64)[rows_flow] if flow_ids is not None
+           else rows_flow.astype(np.int64) + int(gid0))
+    last = np.ones(rows_flow.size, bool)
+    last[:-1] = rows_flow[1:] != rows_flow[:-1]
+    censored = last & np.asarray(cens, bool)[rows_flow]
+    kind = np.where(seg % 2 == 0, "flow", "pause").astype(object)
+    return pd.DataFrame({
+        "flow_id": ids,
+        "segment": seg.astype(np.int64),
+        "kind": kind,
+        "start": start / fps,
+        "duration": length / fps,
+        "mass": mass.astype(float),
+        "censored": censored,
+    })
+
+
+def _as_series_list(series, flow_id, offsets, source):
+    """Normalise the inputs of :func:`segment` to (concatenated mass, offsets, flow ids)."""
+    if isinstance(series, pd.DataFrame):
+        for col in ("flow_id", "mass"):
+            if col not in series.columns:
+                raise SchemaError(f"{source}: missing column {col!r} (a mass table needs flow_id and mass)")
+        df = series
+        if "frame" in df.columns:
+            df = df.sort_values(["flow_id", "frame"], kind="stable")
+        fid = pd.to_numeric(df["flow_id"], errors="coerce").to_numpy(float)
+        if not np.all(np.isfinite(fid)) or np.any(fid != np.round(fid)):
+            pos = int(np.flatnonzero(~np.isfinite(fid) | (fid != np.round(fid)))[0])
+            raise SchemaError(f"{source}: row {pos}: column 'flow_id' must be an integer")
+        fid = fid.astype(np.int64)
+        if df is series and fid.size > 1 and np.any(np.diff(fid) < 0):
+            order = np.argsort(fid, kind="stable")
+            df = df.iloc[order]
+            fid = fid[order]
+        mass = pd.to_numeric(df["mass"], errors="coerce").to_numpy(float)
+        if "frame" in df.columns:
+            fr = pd.to_numeric(df["frame"], errors="coerce").to_numpy(float)
+            same = np.ones(fr.size, bool)
+            same[1:] = fid[1:] == fid[:-1]
+            same[0] = False
+            bad = same & (np.r_[np.nan, np.diff(fr)] != 1.0)
+            if bad.any():
+                pos = int(np.flatnonzero(bad)[0])
+                raise SchemaError(
+                    f"{source}: flow_id={fid[pos]}: frames must be consecutive (frame {fr[pos - 1]:g} is "
+                    f"followed by {fr[pos]:g})"
+                )
+        starts = np.flatnonzero(np.r_[True, fid[1:] != fid[:-1]]) if fid.size else np.zeros(0, np.int64)
+        offs = np.r_[starts, fid.size].astype(np.int64)
+        ids = fid[starts] if fid.size else np.zeros(0, np.int64)
+        return mass, offs, ids
+    if offsets is not None:
+        mass = np.asarray(series, float).ravel()
+        offs = np.asarray(offsets, np.int64)
+        if offs.ndim != 1 or offs.size < 1 or offs[0] != 0 or offs[-1] != mass.size or np.any(np.diff(offs) < 0):
+            raise ParameterError("parameter 'offsets' must rise from 0 to len(series)")
+        n = offs.size - 1
+    else:
+        arr = series if isinstance(series, (list, tuple)) else None
+        if arr is None:
+            a = np.asarray(series, float)
+            if a.ndim != 1:
+                raise ParameterError("parameter 'series': a single flow must be a 1-D mass series")
+            arr = [a]
+        parts = [np.asarray(a, float).ravel() for a in arr]
+        n = len(parts)
+        mass = np.concatenate(parts) if parts else np.zeros(0)
+        offs = np.zeros(n + 1, np.int64)
+        offs[1:] = np.cumsum([p.size for p in parts])
+    if flow_id is None:
+        ids = np.arange(n, dtype=np.int64)
+    else:
+        ids = np.atleast_1d(np.asarray(flow_id)).astype(np.int64)
+        if ids.size != n:
+            raise ParameterError(f"parameter 'flow_id': {ids.size} ids for {n} flows")
+    return mass, offs, ids
+
+
+def segment(series, *, fps: float = 130.0, w_zero: float = DEFAULT_W_ZERO,
+            min_pause: float = DEFAULT_MIN_PAUSE, end_quiet: float = DEFAULT_END_QUIET,
+            min_flow_mass: float = DEFAULT_MIN_FLOW_MASS, flow_id=None, offsets=None,
+            source: str = "series") -> pd.DataFrame:
+    """Turn sampled ejected-mass series into the event table (flows and pauses).
+
+    The definitions (one implementation, shared with the simulator's events-only path):
+
+    1. flow rate W_k at frame k: slope at k of the least-squares parabola through the masses of
+       frames k-2..k+2 (:func:`flow_rate`); frames 0 and 1 (the start of the flow) flow;
+    2. frame k is a *zero-flow* frame when W_k < ``w_zero``;
+    3. a run of consecutive zero-flow frames lasting at least ``end_quiet`` s ends the flow: it is
+       the permanent clog, which starts at the run's first frame and has no row;
+    4. a zero-flow run ends when W >= ``w_zero`` again at a frame r *and* at least
+       ``min_flow_mass`` has passed since r before W falls below ``w_zero`` again (a spurt that
+       passes less is part of the run); the restart is at frame r;
+    5. an earlier run of zero-flow frames lasting at least ``min_pause`` s is a pause; shorter runs
+       belong to the surrounding flow segment;
+    6. segment times are frame times (frame k is at k / fps); a segment's mass is the difference of
+       M between its last and first frame;
+    7. a series that ends before its flow is over (a recording cut short, a simulation's time
+       limit) has its last segment marked ``censored``: a flow segment, or a pause if the series
+       ends inside a zero-flow run of at least ``min_pause`` s.  The last two frames have no
+       centred window; such a series ends at its last-but-one frame.
+
+    Parameters
+    ----------
+    series : array_like, sequence of array_like, or pandas.DataFrame
+        Ejected mass M (m_L) at frames 0, 1, ...: one 1-D series (one flow), a sequence of them,
+        a concatenation of them with ``offsets``, or a table with columns ``flow_id, mass`` (and
+        optionally ``frame``, which must then be consecutive within a flow).
+    fps : float
+        Frame rate, 1/s.
+    w_zero : float
+        Zero-flow threshold on W, m_L/s (> 0).
+    min_pause : float
+        Shortest pause, s (>= 0).
+    end_quiet : float
+        Quiet time that ends a flow, s (> min_pause).
+    min_flow_mass : float
+        Mass a restart must pass to end a zero-flow run, m_L (>= 0; 0 makes any frame with
+        W >= w_zero a restart).
+    flow_id : int or array_like of int, optional
+        Ids of the flows (default 0, 1, ...; from the table's column for a DataFrame).
+    offsets : array_like of int, optional
+        Flow i is ``series[offsets[i]:offsets[i+1]]``.
+    source : str
+        Name of the input in error messages.
+
+    Returns
+    -------
+    pandas.DataFrame
+        The event table (:data:`EVENT_COLUMNS` plus ``censored``), in canonical form.
+
+    Raises
+    ------
+    SchemaError
+        For a NaN or infinite mass (naming the flow and frame) or a malformed table.
+    ParameterError
+        For thresholds outside their domains.
+
+    Examples
+    --------
+    Flow at 100 m_L/s for 1 s, a 1 s pause, flow for 0.5 s, then the clog (the five-frame
+    window widens each flow segment by two frames at either end):
+
+    >>> fps = 100.0
+    >>> w = np.r_[np.full(100, 100.0), np.zeros(100), np.full(50, 100.0), np.zeros(600)]
+    >>> m = np.r_[0.0, np.cumsum(w) / fps]
+    >>> ev = segment(m, fps=fps)
+    >>> ev[["kind", "start", "duration", "mass"]].round(2).values.tolist()
+    [['flow', 0.0, 1.02, 100.0], ['pause', 1.02, 0.97, 0.0], ['flow', 1.99, 0.53, 50.0]]
+    """
+    from .model import _kernels as K
+
+    seg = _segment_settings(fps, w_zero, min_pause, end_quiet, min_flow_mass)
+    mass, offs, ids = _as_series_list(series, flow_id, offsets, source)
+    bad = ~np.isfinite(mass)
+    if bad.any():
+        pos = int(np.flatnonzero(bad)[0])
+        i = int(np.searchsorted(offs, pos, side="right") - 1)
+        raise SchemaError(f"{source}: flow_id={ids[i]}: mass at frame {pos - offs[i]} is NaN or infinite")
+    n = offs.size - 1
+    if n == 0:
+        return validate_events(empty_events(censored=True), source=source)
+    lengths = np.diff(offs)
+    # segments per flow are at most about 2 * frames / (l_min + 1) + 2
+    cap = int(min(int(lengths.max(initial=0)) + 2, 2 * int(lengths.max(initial=0)) // (seg["l_min"] + 1) + 4))
+    cap = max(cap, 2)
+    o_nseg = np.zeros(n, np.int64)
+    o_start = np.zeros((n, cap), np.int64)
+    o_len = np.zeros((n, cap), np.int64)
+    o_mass = np.zeros((n, cap))
+    o_cens = np.zeros(n, bool)
+    o_used = np.zeros(n, np.int64)
+    fn = K.segment_many_parallel if n > 64 else K.segment_many
+    fn(np.ascontiguousarray(mass), offs, seg["fps"], seg["w_zero"], seg["l_min"], seg["l_end"],
+       seg["min_flow_mass"], cap,
+       o_nseg, o_start, o_len, o_mass, o_cens, o_used)
+    if np.any(o_nseg > cap):  # pragma: no cover (cap is an upper bound)
+        raise AssertionError("segment buffer overflow")
+    ev = _events_from_arrays(0, o_nseg, o_start, o_len, o_mass, o_cens, seg["fps"], flow_ids=ids)
+    return ev
+
+
+def summarize_events(events: pd.DataFrame) -> dict:
+    """The four-state statistics of an event table, with standard errors (complete flows only).
+
+    Parameters
+    ----------
+    events : pandas.DataFrame
+        An event table.
+
+    Returns
+    -------
+    dict
+        ``n_flows``, ``n_censored`` (flows whose last segment is censored; excluded from the
+        estimates below), ``n_pauses``; ``p`` (clogs / zero-flow events), ``tau_f`` and
+        ``tau_p`` (mean flow and pause durations, s), ``m_f`` (mean flow mass, m_L),
+        ``mean_clog_time`` (s), ``mean_pauses``, and for each estimate ``<name>_se``, its
+        standard error.
+
+    Notes
+    -----
+    This is the complete-case estimator, adequate when censoring is rare (simulations);
+    right-censored data need the censored-data estimators of the experiment pipeline.
+
+    Examples
+    --------
+    >>> ev = pd.DataFrame({"flow_id": [0, 0, 0, 1], "segment": [0, 1, 2, 0],
+    ...                    "kind": ["flow", "pause", "flow", "flow"], "start": [0.0, 1.0, 2.0, 0.0],
+    ...                    "duration": [1.0, 1.0, 0.5, 2.0], "mass": [90.0, 0.0, 45.0, 180.0]})
+    >>> s = summarize_events(ev)
+    >>> round(s["p"], 4), s["tau_f"], s["mean_clog_time"]
+    (0.6667, 1.1666666666666667, 2.25)
+    """
+    ev = validate_events(events)
+    cens_flow = ev.groupby("flow_id", sort=True)["censored"].any()
+    n_flows = int(cens_flow.size)
+    n_cens = int(cens_flow.sum())
+    ok = ~ev["flow_id"].map(cens_flow).to_numpy(bool)
+    e = ev[ok]
+    is_flow = (e["kind"] == "flow").to_numpy()
+    fl = e.loc[is_flow]
+    pa = e.loc[~is_flow]
+    n_complete = n_flows - n_cens
+    n_pauses = int(len(pa))
+    out = {"n_flows": n_flows, "n_censored": n_cens, "n_pauses": n_pauses}
+
+    def mean_se(v):
+        v = np.asarray(v, float)
+        if v.size == 0:
+            return float("nan"), float("nan")
+        se = float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else float("nan")
+        return float(v.mean()), se
+
+    n_stop = n_complete + n_pauses
+    p = n_complete / n_stop if n_stop else float("nan")
+    out["p"] = p
+    out["p_se"] = float(np.sqrt(p * (1 - p) / n_stop)) if n_stop else float("nan")
+    out["tau_f"], out["tau_f_se"] = mean_se(fl["duration"])
+    out["tau_p"], out["tau_p_se"] = mean_se(pa["duration"])
+    out["m_f"], out["m_f_se"] = mean_se(fl["mass"])
+    per_flow = e.groupby("flow_id", sort=True)
+    out["mean_clog_time"], out["mean_clog_time_se"] = mean_se(per_flow["duration"].sum())
+    out["mean_pauses"], out["mean_pauses_se"] = mean_se((per_flow["kind"].count() - 1) / 2)
+    return out

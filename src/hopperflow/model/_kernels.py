@@ -1,0 +1,580 @@
+"""Compiled kernels of the Langevin simulator (private).
+
+Everything here is numba code working on plain arrays; the public wrapper is
+:mod:`hopperflow.model.langevin`.  The pieces:
+
+- an inline xoshiro256++ generator per trajectory, seeded by splitmix64 from two 64-bit keys
+  (derived from ``numpy.random.SeedSequence(seed)``) and the trajectory's global index, so that a
+  trajectory's random stream depends only on ``(seed, flow_id)``: never on the thread count,
+  the chunking or the order of evaluation;
+- the step of the flow rate x (two schemes, see ``docs/langevin.md``):
+
+  * ``SCHEME_CIR`` (default): in the hidden mode y = 0 the noise is sqrt(2 b x), b = delta/x0,
+    and the drift f(x) = x h(x).  Freezing h at the start of a step makes the step a CIR
+    process with zero level, whose transition is known exactly: x_new = c chi'^2_0(lam), a
+    Poisson(lam/2) mixture of Gamma laws with an atom at 0, which is the clog (exact absorption
+    probability exp(-lam/2)).  Far from x = 0 (lam >= LAM_SWITCH) the noncentral chi-square is
+    replaced by the square of a shifted Gaussian with the same two first moments (never
+    negative).  In y = 1 with x far from 0 the same step is used on x + eps/b; in y = 1 near
+    x = 0 (the pause, where the noise sqrt(2 (b x+ + eps)) is bounded away from 0) the step is
+    Euler-Maruyama on a finer sub-step;
+  * ``SCHEME_EM``: plain Euler-Maruyama, dx = f dt + sqrt(2 max(g + eps y, 0) dt) N(0, 1),
+    absorbed when y = 0 and x <= 0 (the reference scheme, compiled).
+
+- the switching of y by its integrated hazard (trapezoid rule over each step) against an
+  Exp(1) clock;
+- the online segmentation of the sampled mass series into flows and pauses, shared with
+  :func:`hopperflow.events.segment` (one implementation of the definitions; same arithmetic).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+# --------------------------------------------------------------------------------------------
+# random numbers
+# --------------------------------------------------------------------------------------------
+_U11 = np.uint64(11)
+_U17 = np.uint64(17)
+_U23 = np.uint64(23)
+_U41 = np.uint64(41)
+_U45 = np.uint64(45)
+_U19 = np.uint64(19)
+_U30 = np.uint64(30)
+_U27 = np.uint64(27)
+_U31 = np.uint64(31)
+_U64 = np.uint64(64)
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+_TWO53 = 1.0 / 9007199254740992.0
+
+
+@njit(cache=True)
+def _mix64(z):
+    z = (z ^ (z >> _U30)) * _MIX1
+    z = (z ^ (z >> _U27)) * _MIX2
+    return z ^ (z >> _U31)
+
+
+@njit(cache=True)
+def rng_seed(s, key0, key1, index):
+    """Seed the xoshiro256++ state ``s`` (uint64[4]) for trajectory ``index``."""
+    z = _mix64(key0 ^ _mix64(key1 + np.uint64(index) * _GOLDEN))
+    for i in range(4):
+        z = z + _GOLDEN
+        s[i] = _mix64(z)
+    if s[0] == 0 and s[1] == 0 and s[2] == 0 and s[3] == 0:  # pragma: no cover (prob. 2^-256)
+        s[0] = _GOLDEN
+
+
+@njit(cache=True)
+def _next(s):
+    s0 = s[0]
+    s3 = s[3]
+    a = s0 + s3
+    result = ((a << _U23) | (a >> _U41)) + s0
+    t = s[1] << _U17
+    s[2] ^= s0
+    s[3] ^= s[1]
+    s[1] ^= s[2]
+    s[0] ^= s[3]
+    s[2] ^= t
+    s3 = s[3]
+    s[3] = (s3 << _U45) | (s3 >> _U19)
+    return result
+
+
+@njit(cache=True)
+def rng_uniform(s):
+    """A uniform number in (0, 1] (53 random bits)."""
+    return (float(_next(s) >> _U11) + 1.0) * _TWO53
+
+
+@njit(cache=True)
+def rng_normal(s, cache):
+    """A standard normal number (Box-Muller; ``cache`` is float64[2]: flag, spare value)."""
+    if cache[0] != 0.0:
+        cache[0] = 0.0
+        return cache[1]
+    u1 = rng_uniform(s)
+    u2 = rng_uniform(s)
+    r = math.sqrt(-2.0 * math.log(u1))
+    th = 2.0 * math.pi * u2
+    cache[0] = 1.0
+    cache[1] = r * math.sin(th)
+    return r * math.cos(th)
+
+
+@njit(cache=True)
+def rng_exponential(s):
+    return -math.log(rng_uniform(s))
+
+
+@njit(cache=True)
+def _poisson_small(s, mu):
+    # inversion by sequential search; used for mu < LAM_SWITCH / 2 only
+    u = rng_uniform(s)
+    p = math.exp(-mu)
+    cdf = p
+    n = 0
+    while u > cdf and n < 1000:
+        n += 1
+        p *= mu / n
+        cdf += p
+    return n
+
+
+@njit(cache=True)
+def _gamma_int(s, n):
+    # Gamma(n, 1) for a small integer n: sum of n exponentials
+    prod = 1.0
+    acc = 0.0
+    for _ in range(n):
+        prod *= rng_uniform(s)
+        if prod < 1e-280:
+            acc -= math.log(prod)
+            prod = 1.0
+    return acc - math.log(prod)
+
+
+# --------------------------------------------------------------------------------------------
+# the model
+# --------------------------------------------------------------------------------------------
+# layout of the parameter vector P
+P_X0, P_TAU0, P_DELTA, P_EPS, P_R0, P_R1, P_R10, P_PSI, P_A, P_B, P_E = range(11)
+N_P = 11
+# layout of the settings vector S
+(S_FPS, S_NSUB, S_M, S_XB, S_WZERO, S_LMIN, S_LEND, S_KMAX, S_SCHEME, S_CAP, S_FCAP, S_STORE,
+ S_TABLO, S_TABHI, S_MMIN) = range(15)
+N_S = 15
+
+SCHEME_CIR = 0
+SCHEME_EM = 1
+#: Above this noncentrality the exact noncentral chi-square step is replaced by a moment-matched
+#: squared Gaussian (absorption probability exp(-LAM_SWITCH/2) < 3e-9 per step is neglected).
+LAM_SWITCH = 40.0
+
+
+@njit(cache=True)
+def psi_value(x, P, table, tlo, thi):
+    code = int(P[P_PSI])
+    if code == 0:
+        return 1.0
+    u = x / P[P_X0]
+    if code == 1:
+        return math.exp(P[P_A] * (u - 1.0))
+    if code == 2:
+        d = u - 1.0
+        return 1.0 + P[P_A] * d * d
+    # tabulated callable: linear interpolation on a uniform grid in u, clamped at the ends
+    n = table.shape[0]
+    pos = (u - tlo) / (thi - tlo) * (n - 1)
+    if pos <= 0.0:
+        return table[0]
+    if pos >= n - 1:
+        return table[n - 1]
+    i = int(pos)
+    w = pos - i
+    return table[i] * (1.0 - w) + table[i + 1] * w
+
+
+@njit(cache=True)
+def drift_factor(x, P, table, tlo, thi):
+    """h(x) with f(x) = x h(x) = -x^2 (x - x0) Psi(x) / (tau0 x0^2); 1/s."""
+    x0 = P[P_X0]
+    return -x * (x - x0) * psi_value(x, P, table, tlo, thi) / (P[P_TAU0] * x0 * x0)
+
+
+@njit(cache=True)
+def psi_slope(x, P, table, tlo, thi):
+    """dPsi/dx, 1/(m_L/s)."""
+    code = int(P[P_PSI])
+    if code == 0:
+        return 0.0
+    x0 = P[P_X0]
+    u = x / x0
+    if code == 1:
+        return P[P_A] / x0 * math.exp(P[P_A] * (u - 1.0))
+    if code == 2:
+        return 2.0 * P[P_A] * (u - 1.0) / x0
+    n = table.shape[0]
+    du = (thi - tlo) / (n - 1)
+    pos = (u - tlo) / du
+    if pos <= 0.0 or pos >= n - 1:
+        return 0.0
+    i = int(pos)
+    return (table[i + 1] - table[i]) / (du * x0)
+
+
+@njit(cache=True)
+def drift_and_slope(x, P, table, tlo, thi):
+    """f(x) and f'(x)."""
+    x0 = P[P_X0]
+    sc = 1.0 / (P[P_TAU0] * x0 * x0)
+    ps = psi_value(x, P, table, tlo, thi)
+    dps = psi_slope(x, P, table, tlo, thi)
+    f = -x * x * (x - x0) * ps * sc
+    fp = -(x * (3.0 * x - 2.0 * x0)) * ps * sc - x * x * (x - x0) * dps * sc
+    return f, fp
+
+
+@njit(cache=True)
+def _ll_step(x, shift, hs, b, P, table, tlo, thi, s, cache):
+    """Locally linearised step far from x = 0: the drift is linearised at x (f + f' (x - x_n)),
+    the noise 2 b (x + shift) kept exact, and x + shift is drawn as a squared Gaussian with the
+    exact mean and variance of that affine-drift CIR process.  Returns NaN if the moments do not
+    allow it (then the caller falls back to the frozen step)."""
+    f, fp = drift_and_slope(x, P, table, tlo, thi)
+    kh = fp * hs
+    if abs(kh) < 1e-6:
+        e1 = hs * (1.0 + kh * (0.5 + kh / 6.0))
+        ek = 1.0 + kh * (1.0 + 0.5 * kh)
+    else:
+        e1 = math.expm1(kh) / fp
+        ek = math.exp(kh)
+    xs = x + shift
+    alpha = f - fp * xs
+    m = xs + f * e1
+    v = 2.0 * b * (xs * ek * e1 + 0.5 * alpha * e1 * e1)
+    if not (m > 0.0 and v > 0.0):
+        return math.nan
+    disc = m * m - 0.5 * v
+    if disc <= 0.0:
+        return math.nan
+    q = 0.5 * v / (m + math.sqrt(disc))
+    z = math.sqrt(q) * rng_normal(s, cache) + math.sqrt(m - q)
+    return z * z - shift
+
+
+@njit(cache=True)
+def _lamperti_drift(z, shift, b, P, table, tlo, thi):
+    # z = sqrt(2 w / b), w = x + shift; dz = mu(z) dt + dW with mu = (f(x) - b/2) / sigma(x)
+    w = 0.5 * b * z * z
+    x = w - shift
+    sig = b * z  # sqrt(2 b w)
+    return (x * drift_factor(x, P, table, tlo, thi) - 0.5 * b) / sig
+
+
+@njit(cache=True)
+def _heun_step(x, shift, hs, b, P, table, tlo, thi, s, cache):
+    """Step far from x = 0 in the Lamperti variable z = sqrt(2 (x + shift) / b), where the noise
+    is additive: the explicit weak order-2 (stochastic Heun) scheme for additive noise.
+    Returns NaN if the predictor leaves z > 0 (the caller then falls back)."""
+    z = math.sqrt(2.0 * (x + shift) / b)
+    dw = math.sqrt(hs) * rng_normal(s, cache)
+    mu = _lamperti_drift(z, shift, b, P, table, tlo, thi)
+    zp = z + mu * hs + dw
+    if zp <= 0.0:
+        return math.nan
+    zn = z + 0.5 * (mu + _lamperti_drift(zp, shift, b, P, table, tlo, thi)) * hs + dw
+    if zn <= 0.0:
+        return math.nan
+    return 0.5 * b * zn * zn - shift
+
+
+@njit(cache=True)
+def rate(x, y, P):
+    """Switching rate out of the current mode y at flow rate x; 1/s."""
+    if x <= 0.0:
+        return 0.0
+    u = x / P[P_X0]
+    if y == 0:
+        return P[P_R0] * u
+    return P[P_R10] + P[P_R1] * u
+
+
+@njit(cache=True)
+def _cir_step(x, shift, hs, k, b, s, cache):
+    """Frozen-coefficient CIR step of x' = x + shift: dx' = k (x'- shift) dt + sqrt(2 b x') dW.
+
+    Returns the new x (for shift = 0: exact transition of dx = k x dt + sqrt(2 b x) dW)."""
+    kh = k * hs
+    if abs(kh) < 1e-12:
+        c = 0.5 * b * hs
+        ek = 1.0
+    else:
+        c = 0.5 * b * math.expm1(kh) / k
+        ek = math.exp(kh)
+    xs = x + shift
+    lam = xs * ek / c
+    if lam >= LAM_SWITCH:
+        # (sig z + mu)^2 with mean lam and variance 4 lam, as chi'^2_0(lam)
+        s2 = 2.0 / (1.0 + math.sqrt(1.0 - 2.0 / lam))
+        mu = math.sqrt(lam - s2)
+        z = math.sqrt(s2) * rng_normal(s, cache) + mu
+        return x * ek + c * (z * z - lam)
+    n = _poisson_small(s, 0.5 * lam)
+    if n == 0:
+        return -shift
+    return 2.0 * c * _gamma_int(s, n) - shift
+
+
+@njit(cache=True)
+def _em_step(x, y, hs, P, table, tlo, thi, s, cache):
+    f = x * drift_factor(x, P, table, tlo, thi)
+    g = P[P_B] * x if x > 0.0 else 0.0
+    v = g + P[P_EPS] * y
+    if v < 0.0:
+        v = 0.0
+    return x + f * hs + math.sqrt(2.0 * v * hs) * rng_normal(s, cache)
+
+
+# --------------------------------------------------------------------------------------------
+# online segmentation (shared with hopperflow.events.segment)
+# --------------------------------------------------------------------------------------------
+# layout of the segmenter state vector (float64)
+G_RING = 0  # 5 slots: the last five masses
+G_J = 5  # frames received
+G_INZERO = 6  # 1 inside a zero-flow run (including a tentative restart)
+G_A = 7  # first frame of the current zero-flow run
+G_MA = 8  # mass at frame G_A
+G_FS = 9  # first frame of the current flow segment
+G_MFS = 10  # mass at frame G_FS
+G_NSEG = 11
+G_OVER = 12  # 1 once the flow is over (a zero-flow run reached L_END frames)
+G_CENS = 13
+G_TENT = 14  # 1 while a restart is tentative (W >= w_zero again, but less than m_min passed)
+G_R = 15  # first frame of the tentative restart
+G_MR = 16  # mass at frame G_R
+N_G = 17
+
+
+@njit(cache=True)
+def seg_reset(g):
+    for i in range(N_G):
+        g[i] = 0.0
+
+
+@njit(cache=True)
+def _emit(g, a, length, mass, o_start, o_len, o_mass):
+    n = int(g[G_NSEG])
+    if n < o_start.shape[0]:
+        o_start[n] = a
+        o_len[n] = length
+        o_mass[n] = mass
+    g[G_NSEG] = n + 1
+
+
+@njit(cache=True)
+def seg_push(g, m, fps, w_zero, l_min, l_end, m_min, o_start, o_len, o_mass):
+    """Feed the mass ``m`` (m_L) of the next frame; returns True once the flow is over.
+
+    Frame k is a zero-flow frame when W_k < w_zero, W_k being the slope of the least-squares
+    parabola through the masses of frames k-2..k+2 (which equals the slope of the least-squares
+    line: (2 (M[k+2] - M[k-2]) + M[k+1] - M[k-1]) fps / 10).  Frames 0 and 1 flow by definition.
+    A zero-flow run is ended by a restart only once the restart has passed m_min (m_L); a
+    restart that falls back to zero flow before that is part of the run.
+    """
+    j = int(g[G_J])
+    g[G_RING + j % 5] = m
+    g[G_J] = j + 1
+    if j < 4:
+        return False
+    k = j - 2
+    w = (2.0 * (g[G_RING + j % 5] - g[G_RING + (j - 4) % 5])
+         + (g[G_RING + (j - 1) % 5] - g[G_RING + (j - 3) % 5])) * fps / 10.0
+    mk = g[G_RING + k % 5]
+    if w < w_zero:
+        if g[G_INZERO] == 0.0:
+            g[G_INZERO] = 1.0
+            g[G_A] = k
+            g[G_MA] = mk
+        g[G_TENT] = 0.0  # a tentative restart that fell back is part of the run
+        a = int(g[G_A])
+        if k - a + 1 >= l_end:
+            fs = int(g[G_FS])
+            _emit(g, fs, a - fs, g[G_MA] - g[G_MFS], o_start, o_len, o_mass)
+            g[G_OVER] = 1.0
+            return True
+    elif g[G_INZERO] != 0.0:
+        if g[G_TENT] == 0.0:
+            g[G_TENT] = 1.0
+            g[G_R] = k
+            g[G_MR] = mk
+        if mk - g[G_MR] >= m_min:
+            # the restart is confirmed: it began at frame r
+            a = int(g[G_A])
+            r = int(g[G_R])
+            if r - a >= l_min:
+                fs = int(g[G_FS])
+                _emit(g, fs, a - fs, g[G_MA] - g[G_MFS], o_start, o_len, o_mass)
+                _emit(g, a, r - a, g[G_MR] - g[G_MA], o_start, o_len, o_mass)
+                g[G_FS] = r
+                g[G_MFS] = g[G_MR]
+            g[G_INZERO] = 0.0
+            g[G_TENT] = 0.0
+    return False
+
+
+@njit(cache=True)
+def seg_finish(g, l_min, o_start, o_len, o_mass):
+    """Close a record that ended before the flow was over: its last segment is censored.
+
+    An unconfirmed restart at the end counts as part of the zero-flow run."""
+    if g[G_OVER] != 0.0:
+        return
+    j_last = int(g[G_J]) - 1
+    if j_last < 0:
+        return
+    e = j_last - 1 if j_last >= 4 else j_last
+    me = g[G_RING + e % 5]
+    fs = int(g[G_FS])
+    a = int(g[G_A])
+    if g[G_INZERO] != 0.0 and e - a >= l_min:
+        _emit(g, fs, a - fs, g[G_MA] - g[G_MFS], o_start, o_len, o_mass)
+        _emit(g, a, e - a, me - g[G_MA], o_start, o_len, o_mass)
+    else:
+        _emit(g, fs, e - fs, me - g[G_MFS], o_start, o_len, o_mass)
+    g[G_CENS] = 1.0
+
+
+@njit(cache=True)
+def segment_many(mass, offsets, fps, w_zero, l_min, l_end, m_min, cap, o_nseg, o_start, o_len, o_mass,
+                 o_cens, o_used):
+    """Segment many concatenated mass series (flow i is mass[offsets[i]:offsets[i+1]])."""
+    n = offsets.shape[0] - 1
+    for i in prange(n):
+        g = np.zeros(N_G)
+        lo = offsets[i]
+        hi = offsets[i + 1]
+        used = hi - lo
+        for jj in range(lo, hi):
+            if seg_push(g, mass[jj], fps, w_zero, l_min, l_end, m_min, o_start[i], o_len[i], o_mass[i]):
+                used = jj - lo + 1
+                break
+        seg_finish(g, l_min, o_start[i], o_len[i], o_mass[i])
+        o_nseg[i] = int(g[G_NSEG])
+        o_cens[i] = g[G_CENS] != 0.0
+        o_used[i] = used
+
+
+segment_many_parallel = njit(cache=True, parallel=True)(segment_many.py_func)
+
+
+# --------------------------------------------------------------------------------------------
+# trajectories
+# --------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _trajectory(gid, key0, key1, P, S, table, o_start, o_len, o_mass, f_mass, f_x, f_y, diag):
+    """Simulate flow ``gid``; fill its segment rows and (if stored) its frames.
+
+    diag: int64[6] = n_segments, censored, n_steps, n_frames, absorbed, y at start."""
+    s = np.empty(4, np.uint64)
+    rng_seed(s, key0, key1, gid)
+    cache = np.zeros(2)
+    g = np.zeros(N_G)
+
+    fps = S[S_FPS]
+    m_big = int(S[S_M])  # a big step is m_big fine sub-steps
+    n_sub = int(S[S_NSUB])  # fine sub-steps per frame
+    h1 = 1.0 / (fps * n_sub)
+    xb = S[S_XB]
+    w_zero = S[S_WZERO]
+    l_min = int(S[S_LMIN])
+    l_end = int(S[S_LEND])
+    m_min = S[S_MMIN]
+    k_max = int(S[S_KMAX])
+    scheme = int(S[S_SCHEME])
+    store = S[S_STORE] != 0.0
+    fcap = f_mass.shape[0]
+    tlo = S[S_TABLO]
+    thi = S[S_TABHI]
+    b = P[P_B]
+    e_shift = P[P_E]
+
+    x = P[P_X0]
+    # y from the flow-state balance at x = x0: P(y = 1) = gamma_0 / (gamma_0 + gamma_1)
+    g0 = rate(x, 0, P)
+    g1 = rate(x, 1, P)
+    y = 0
+    if g0 > 0.0 and rng_uniform(s) * (g0 + g1) <= g0:
+        y = 1
+    diag[5] = y
+    clock = rng_exponential(s)
+    hazard = 0.0
+    mass = 0.0
+    absorbed = False
+    steps = 0
+    frame = 0
+    if store and fcap > 0:
+        f_mass[0] = 0.0
+        f_x[0] = x
+        f_y[0] = y
+    over = seg_push(g, mass, fps, w_zero, l_min, l_end, m_min, o_start, o_len, o_mass)
+    while not over:
+        if frame >= k_max and not absorbed:
+            break
+        if not absorbed:
+            pos = 0
+            while pos < n_sub:
+                if scheme == SCHEME_EM:
+                    u = m_big if pos + m_big <= n_sub else n_sub - pos
+                    hs = u * h1
+                    xn = _em_step(x, y, hs, P, table, tlo, thi, s, cache)
+                elif y == 0:
+                    u = m_big if pos + m_big <= n_sub else n_sub - pos
+                    hs = u * h1
+                    xn = math.nan
+                    if x >= xb:
+                        xn = _heun_step(x, 0.0, hs, b, P, table, tlo, thi, s, cache)
+                    if math.isnan(xn):
+                        k = drift_factor(x, P, table, tlo, thi)
+                        xn = _cir_step(x, 0.0, hs, k, b, s, cache)
+                elif x + e_shift >= xb:
+                    u = m_big if pos + m_big <= n_sub else n_sub - pos
+                    hs = u * h1
+                    xn = _heun_step(x, e_shift, hs, b, P, table, tlo, thi, s, cache)
+                    if math.isnan(xn):
+                        k = drift_factor(x, P, table, tlo, thi)
+                        xn = _cir_step(x, e_shift, hs, k, b, s, cache)
+                else:
+                    u = 1
+                    hs = h1
+                    xn = _em_step(x, y, hs, P, table, tlo, thi, s, cache)
+                steps += 1
+                pos += u
+                mass += 0.5 * (x + xn) * hs
+                hazard += 0.5 * (rate(x, y, P) + rate(xn, y, P)) * hs
+                if hazard >= clock:
+                    y = 1 - y
+                    hazard = 0.0
+                    clock = rng_exponential(s)
+                x = xn
+                if y == 0 and x <= 0.0:
+                    # the clog x = y = 0: absorbing (no noise, no switching, no return)
+                    mass -= 0.5 * x * hs  # the continuous path stops at x = 0
+                    x = 0.0
+                    absorbed = True
+                    break
+        frame += 1
+        if store and frame < fcap:
+            f_mass[frame] = mass
+            f_x[frame] = x
+            f_y[frame] = y
+        over = seg_push(g, mass, fps, w_zero, l_min, l_end, m_min, o_start, o_len, o_mass)
+    if not over:
+        seg_finish(g, l_min, o_start, o_len, o_mass)
+    diag[0] = int(g[G_NSEG])
+    diag[1] = 1 if g[G_CENS] != 0.0 else 0
+    diag[2] = steps
+    diag[3] = frame + 1
+    diag[4] = 1 if absorbed else 0
+
+
+@njit(cache=True, parallel=True)
+def run_chunk(gid0, n, key0, key1, P, S, table, o_start, o_len, o_mass, f_mass, f_x, f_y, diag):
+    """Simulate flows gid0 .. gid0 + n - 1 in parallel (one trajectory per iteration)."""
+    for i in prange(n):
+        _trajectory(gid0 + i, key0, key1, P, S, table, o_start[i], o_len[i], o_mass[i], f_mass[i],
+                    f_x[i], f_y[i], diag[i])
+
+
+@njit(cache=True)
+def run_chunk_serial(gid0, n, key0, key1, P, S, table, o_start, o_len, o_mass, f_mass, f_x, f_y,
+                     diag):
+    for i in range(n):
+        _trajectory(gid0 + i, key0, key1, P, S, table, o_start[i], o_len[i], o_mass[i], f_mass[i],
+                    f_x[i], f_y[i], diag[i])

@@ -1,0 +1,463 @@
+"""Ensemble simulator of the Langevin model (paper Eqs. 1-2) with its hidden mode.
+
+:func:`simulate` runs an ensemble of flows, each from its start in steady flow to its permanent
+clog (or a time limit), samples the ejected mass at a frame rate and segments it into the event
+table of :mod:`hopperflow.events` with the same definitions as an experiment.  The compiled kernel
+(:mod:`hopperflow.model._kernels`) runs in parallel over trajectories; every trajectory has its own
+random stream derived from ``(seed, flow_id)``, so the result does not depend on the number of
+threads or on the chunking.  :func:`simulate_reference` is a plain vectorised numpy
+Euler-Maruyama implementation of the same model, for tests and the benchmark.
+
+The numerical scheme and its convergence are described in ``docs/langevin.md``.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+import pandas as pd
+
+from .._validate import count, real
+from ..errors import ParameterError
+from ..events import (DEFAULT_END_QUIET, DEFAULT_MIN_FLOW_MASS, DEFAULT_MIN_PAUSE, DEFAULT_W_ZERO,
+                      _events_from_arrays, _segment_settings, segment)
+from . import _kernels as K
+from .params import LangevinParams
+
+__all__ = ["simulate", "simulate_reference", "LangevinResult", "default_step"]
+
+log = logging.getLogger(__name__)
+
+#: Rows of segments kept per trajectory in a chunk before a trajectory is re-run alone.
+_SEG_CAP = 32
+#: Trajectories per chunk, events-only and with series.
+_CHUNK_EVENTS = 8192
+_CHUNK_SERIES = 256
+#: Frames kept per trajectory in a series chunk before a trajectory is re-run alone.
+_FRAME_CAP = 130 * 40
+#: Grid of the tabulated Psi for a Python callable (u = x / x0).
+_TAB_LO, _TAB_HI, _TAB_N = -2.0, 6.0, 8001
+
+SCHEMES = ("cir", "em")
+
+
+def default_step(params: LangevinParams, *, fps: float = 130.0, scheme: str = "cir") -> tuple[float, int]:
+    """The step the simulator chooses when ``dt`` is not given, and the pause refinement.
+
+    Parameters
+    ----------
+    params : LangevinParams
+        The model.
+    fps : float
+        Frame rate, 1/s.
+    scheme : {'cir', 'em'}
+        The scheme.
+
+    Returns
+    -------
+    dt : float
+        The (large) step, s: tau0 / 4 for the default scheme (tau0 / 160 for EM), at most one
+        frame.
+    pause_substeps : int
+        Sub-steps per large step for the Euler-Maruyama part of the default scheme (y = 1 near
+        x = 0): 8, so pauses are integrated with steps of tau0 / 32.
+
+    Notes
+    -----
+    The choices keep p, tau_F, tau_P and the mean clogging time within 1% of their dt -> 0
+    limits for parameters like the paper's (delta_tilde ~ 0.075); see ``docs/langevin.md`` and
+    ``benchmarks/bench_langevin.py`` for the measured convergence.
+
+    Examples
+    --------
+    >>> p = LangevinParams.from_delta_tilde(x0=90.0, tau0=0.02, delta_tilde=0.075, eps=60.0, r0=10.0, r1=15.0)
+    >>> dt, m = default_step(p)
+    >>> round(dt, 6), m
+    (0.005, 8)
+    """
+    frame = 1.0 / fps
+    if scheme == "cir":
+        return min(params.tau0 / 4.0, frame), 8
+    if scheme == "em":
+        return min(params.tau0 / 160.0, frame), 1
+    raise ParameterError(f"parameter 'scheme' must be one of {', '.join(SCHEMES)}, got {scheme!r}")
+
+
+@dataclass(frozen=True)
+class LangevinResult:
+    """The result of :func:`simulate`.
+
+    Attributes
+    ----------
+    events : pandas.DataFrame
+        The event table (columns of :data:`hopperflow.events.EVENT_COLUMNS` plus ``censored``);
+        times in s, masses in m_L.
+    n_flows : int
+        Flows simulated (every flow has at least one row; none is dropped).
+    n_censored : int
+        Flows cut by the time limit ``t_max`` before they were over.
+    n_steps : int
+        Trajectory-steps taken (all trajectories together).
+    settings : dict
+        seed, dt (s), pause_substeps, fps (1/s), t_max (s), scheme, w_zero (m_L/s),
+        min_pause (s), end_quiet (s), first_flow, series_path.
+    params : LangevinParams
+        The model.
+    """
+
+    events: pd.DataFrame
+    n_flows: int
+    n_censored: int
+    n_steps: int
+    settings: dict = field(default_factory=dict)
+    params: LangevinParams | None = None
+
+    def summary(self) -> dict:
+        """p, tau_f, tau_p, m_f, mean_clog_time and their standard errors (see
+        :func:`hopperflow.events.summarize_events`)."""
+        from ..events import summarize_events
+
+        return summarize_events(self.events)
+
+
+def _param_vector(params: LangevinParams) -> tuple[np.ndarray, np.ndarray]:
+    P = np.zeros(K.N_P)
+    P[K.P_X0] = params.x0
+    P[K.P_TAU0] = params.tau0
+    P[K.P_DELTA] = params.delta
+    P[K.P_EPS] = params.eps
+    P[K.P_R0] = params.r0
+    P[K.P_R1] = params.r1
+    P[K.P_R10] = params.r10
+    P[K.P_PSI] = params.psi_code
+    P[K.P_A] = params.psi_a
+    P[K.P_B] = params.delta / params.x0
+    P[K.P_E] = params.eps / P[K.P_B]
+    if params.psi_code == 3:
+        u = np.linspace(_TAB_LO, _TAB_HI, _TAB_N)
+        table = np.ascontiguousarray(params.psi_of(u * params.x0), dtype=float)
+    else:
+        table = np.ones(1)
+    return P, table
+
+
+def _settings_vector(params, *, fps, dt, pause_substeps, t_max, scheme, seg, store, cap, fcap):
+    frame = 1.0 / fps
+    n0 = max(1, int(math.ceil(frame / dt * (1 - 1e-12))))
+    m = 1 if scheme == "em" else pause_substeps
+    S = np.zeros(K.N_S)
+    S[K.S_FPS] = fps
+    S[K.S_NSUB] = n0 * m
+    S[K.S_M] = m
+    h0 = frame / n0
+    # region of the exact CIR step in y = 1: x + eps/b >= lam_switch * c (c = b h / 2)
+    S[K.S_XB] = K.LAM_SWITCH * 0.5 * (params.delta / params.x0) * h0
+    S[K.S_WZERO] = seg["w_zero"]
+    S[K.S_LMIN] = seg["l_min"]
+    S[K.S_LEND] = seg["l_end"]
+    S[K.S_MMIN] = seg["min_flow_mass"]
+    S[K.S_KMAX] = int(round(t_max * fps))
+    S[K.S_SCHEME] = K.SCHEME_EM if scheme == "em" else K.SCHEME_CIR
+    S[K.S_CAP] = cap
+    S[K.S_FCAP] = fcap
+    S[K.S_STORE] = 1.0 if store else 0.0
+    S[K.S_TABLO] = _TAB_LO
+    S[K.S_TABHI] = _TAB_HI
+    return S, h0
+
+
+@contextlib.contextmanager
+def _threads(n_threads):
+    if n_threads is None:
+        yield
+        return
+    old = numba.get_num_threads()
+    numba.set_num_threads(int(n_threads))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(old)
+
+
+def _keys(seed) -> tuple[np.uint64, np.uint64]:
+    if isinstance(seed, np.random.SeedSequence):
+        ss = seed
+    else:
+        if seed is None or isinstance(seed, bool):
+            raise ParameterError("parameter 'seed' must be an integer (results are reproducible by design)")
+        try:
+            ss = np.random.SeedSequence(int(seed))
+        except (TypeError, ValueError):
+            raise ParameterError(f"parameter 'seed' must be a non-negative integer, got {seed!r}") from None
+        if int(seed) != seed:
+            raise ParameterError(f"parameter 'seed' must be a non-negative integer, got {seed!r}")
+    k = ss.generate_state(2, np.uint64)
+    return np.uint64(k[0]), np.uint64(k[1])
+
+
+def _run(gid0, n, keys, P, S, table, *, cap, fcap, parallel):
+    o_start = np.zeros((n, cap), np.int64)
+    o_len = np.zeros((n, cap), np.int64)
+    o_mass = np.zeros((n, cap))
+    f_mass = np.zeros((n, fcap))
+    f_x = np.zeros((n, fcap), np.float32)
+    f_y = np.zeros((n, fcap), np.int8)
+    diag = np.zeros((n, 6), np.int64)
+    fn = K.run_chunk if parallel else K.run_chunk_serial
+    fn(gid0, n, keys[0], keys[1], P, S, table, o_start, o_len, o_mass, f_mass, f_x, f_y, diag)
+    return o_start, o_len, o_mass, f_mass, f_x, f_y, diag
+
+
+def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = None, fps: float = 130.0,
+             t_max: float = 600.0, scheme: str = "cir", pause_substeps: int | None = None,
+             w_zero: float = DEFAULT_W_ZERO, min_pause: float = DEFAULT_MIN_PAUSE,
+             end_quiet: float = DEFAULT_END_QUIET, min_flow_mass: float = DEFAULT_MIN_FLOW_MASS,
+             series_path=None, first_flow: int = 0,
+             chunk_size: int | None = None, n_threads: int | None = None, progress: bool = False,
+             ) -> LangevinResult:
+    """Simulate an ensemble of flows of the Langevin model and segment them into events.
+
+    Each flow starts in steady flow, x = x0, with y = 1 with probability
+    gamma_0(x0) / (gamma_0(x0) + gamma_1(x0)) (the flow-state balance), and runs until the
+    segmentation declares it over (no flow for ``end_quiet`` s) or until ``t_max``.
+
+    Parameters
+    ----------
+    params : LangevinParams
+        The model.
+    n_flows : int
+        Number of flows (>= 1).
+    seed : int or numpy.random.SeedSequence
+        Seed of the whole ensemble; flow ``i`` has its own stream derived from ``(seed, i)``.
+    dt : float, optional
+        Step, s.  Default: :func:`default_step` (chosen so that p, tau_F, tau_P and the mean
+        clogging time are within 1% of their dt -> 0 limits).  Rounded down so that a whole
+        number of steps fills a frame.
+    fps : float
+        Frame rate of the sampled series, 1/s (default 130, as in the experiment).
+    t_max : float
+        Time limit per flow, s; a flow not over by then is reported censored.
+    scheme : {'cir', 'em'}
+        'cir': exact frozen-coefficient CIR step for the square-root noise, Euler-Maruyama
+        sub-steps in pauses (default); 'em': plain Euler-Maruyama.
+    pause_substeps : int, optional
+        Euler-Maruyama sub-steps per step in pauses (CIR scheme only).
+    w_zero, min_pause, end_quiet, min_flow_mass : float
+        Segmentation: zero-flow threshold (m_L/s), shortest pause (s), quiet time that ends a
+        flow (s), mass a restart must pass (m_L); see :func:`hopperflow.events.segment`.
+    series_path : str or os.PathLike, optional
+        Also write the sampled series x(t), y(t), M(t) of every flow to this HDF5 file
+        (:mod:`hopperflow.io.series`), streamed chunk by chunk.
+    first_flow : int
+        ``flow_id`` of the first flow (ensembles can be split and rejoined exactly).
+    chunk_size : int, optional
+        Trajectories per chunk (memory bound); does not change the result.
+    n_threads : int, optional
+        numba threads for this call; does not change the result.
+    progress : bool
+        Show a tqdm progress bar over flows.
+
+    Returns
+    -------
+    LangevinResult
+
+    Examples
+    --------
+    >>> p = LangevinParams.from_delta_tilde(x0=90.0, tau0=0.02, delta_tilde=0.075, eps=60.0, r0=10.0, r1=15.0)
+    >>> res = simulate(p, 20, seed=1)
+    >>> res.n_flows, int(res.events["flow_id"].nunique())
+    (20, 20)
+    """
+    if not isinstance(params, LangevinParams):
+        raise ParameterError(f"parameter 'params' must be a LangevinParams, got {type(params).__name__}")
+    n_flows = count("n_flows", n_flows, minimum=1)
+    first_flow = count("first_flow", first_flow, minimum=0)
+    fps = real("fps", fps, positive=True)
+    t_max = real("t_max", t_max, positive=True)
+    if scheme not in SCHEMES:
+        raise ParameterError(f"parameter 'scheme' must be one of {', '.join(SCHEMES)}, got {scheme!r}")
+    dt_default, m_default = default_step(params, fps=fps, scheme=scheme)
+    dt = dt_default if dt is None else real("dt", dt, positive=True)
+    if dt > 1.0 / fps:
+        dt = 1.0 / fps
+    pause_substeps = m_default if pause_substeps is None else count("pause_substeps", pause_substeps, minimum=1)
+    seg = _segment_settings(fps, w_zero, min_pause, end_quiet, min_flow_mass)
+    keys = _keys(seed)
+    P, table = _param_vector(params)
+    store = series_path is not None
+    if chunk_size is None:
+        chunk_size = _CHUNK_SERIES if store else _CHUNK_EVENTS
+    chunk_size = count("chunk_size", chunk_size, minimum=1)
+    fcap = min(_FRAME_CAP, int(round(t_max * fps)) + seg["l_end"] + 8) if store else 0
+    S, h0 = _settings_vector(params, fps=fps, dt=dt, pause_substeps=pause_substeps, t_max=t_max,
+                             scheme=scheme, seg=seg, store=store, cap=_SEG_CAP, fcap=fcap)
+    settings = dict(seed=seed if not isinstance(seed, np.random.SeedSequence) else seed.entropy,
+                    dt=h0, pause_substeps=int(S[K.S_M]), fps=fps, t_max=t_max, scheme=scheme,
+                    w_zero=seg["w_zero_value"], min_pause=seg["min_pause"], end_quiet=seg["end_quiet"],
+                    min_flow_mass=seg["min_flow_mass"],
+                    first_flow=first_flow, series_path=None if series_path is None else str(series_path))
+
+    writer_cm = contextlib.nullcontext(None)
+    if store:
+        from ..io.series import SeriesWriter
+
+        writer_cm = SeriesWriter(series_path, fps=fps, params=params, attrs=settings)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_flows, unit="flow", desc="simulate", disable=False)
+    parts = []
+    n_cens = 0
+    n_steps = 0
+    try:
+        with _threads(n_threads), writer_cm as writer:
+            for lo in range(0, n_flows, chunk_size):
+                n = min(chunk_size, n_flows - lo)
+                gid0 = first_flow + lo
+                o_start, o_len, o_mass, f_mass, f_x, f_y, diag = _run(
+                    gid0, n, keys, P, S, table, cap=_SEG_CAP, fcap=fcap, parallel=True)
+                nseg = diag[:, 0].copy()
+                # rare trajectories with more segments (or frames) than the buffers hold: run them
+                # again alone with room enough; their streams make the re-run identical.
+                redo = np.flatnonzero((nseg > _SEG_CAP) | (diag[:, 3] > fcap if store else False))
+                extra = {}
+                for i in redo:
+                    cap_i = max(_SEG_CAP, int(nseg[i]))
+                    fcap_i = int(diag[i, 3]) if store else 0
+                    S_i = S.copy()
+                    S_i[K.S_CAP] = cap_i
+                    S_i[K.S_FCAP] = fcap_i
+                    extra[int(i)] = _run(gid0 + int(i), 1, keys, P, S_i, table, cap=cap_i, fcap=fcap_i,
+                                         parallel=False)
+                parts.append(_events_from_arrays(gid0, nseg, o_start, o_len, o_mass, diag[:, 1] != 0, fps,
+                                                 extra=extra))
+                n_cens += int(np.count_nonzero(diag[:, 1]))
+                n_steps += int(diag[:, 2].sum())
+                if writer is not None:
+                    for i in range(n):
+                        if i in extra:
+                            _, _, _, fm, fx, fy, d = extra[i]
+                            nf = int(d[0, 3])
+                            writer.append(gid0 + i, fm[0, :nf], fx[0, :nf], fy[0, :nf])
+                        else:
+                            nf = int(diag[i, 3])
+                            writer.append(gid0 + i, f_mass[i, :nf], f_x[i, :nf], f_y[i, :nf])
+                if bar is not None:
+                    bar.update(n)
+    finally:
+        if bar is not None:
+            bar.close()
+    events = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
+    return LangevinResult(events=events, n_flows=n_flows, n_censored=n_cens, n_steps=n_steps,
+                          settings=settings, params=params)
+
+
+# --------------------------------------------------------------------------------------------
+# plain numpy reference
+# --------------------------------------------------------------------------------------------
+def simulate_reference(params: LangevinParams, n_flows: int, *, seed, dt: float, fps: float = 130.0,
+                       t_max: float = 600.0, w_zero: float = DEFAULT_W_ZERO,
+                       min_pause: float = DEFAULT_MIN_PAUSE, end_quiet: float = DEFAULT_END_QUIET,
+                       min_flow_mass: float = DEFAULT_MIN_FLOW_MASS, batch: int = 2048,
+                       return_steps: bool = False):
+    """Plain vectorised numpy Euler-Maruyama simulation of the same model (reference).
+
+    Uniform steps ``dt`` (rounded to fill a frame), the hidden mode switched by a per-step coin
+    with probability ``1 - exp(-rate dt)``, absorption when y = 0 and x <= 0, the mass sampled
+    at ``fps`` and segmented by :func:`hopperflow.events.segment`.  Uses
+    ``numpy.random.default_rng(seed)`` (so its random numbers differ from :func:`simulate`'s:
+    the two agree in distribution only).
+
+    Parameters
+    ----------
+    params : LangevinParams
+        The model.
+    n_flows : int
+        Number of flows.
+    seed : int
+        Seed.
+    dt : float
+        Step, s.
+    fps, t_max, w_zero, min_pause, end_quiet, min_flow_mass : float
+        As in :func:`simulate`.
+    batch : int
+        Trajectories integrated together (memory: about batch * frames * 8 bytes).
+    return_steps : bool
+        Also return the number of trajectory-steps taken.
+
+    Returns
+    -------
+    pandas.DataFrame or (pandas.DataFrame, int)
+        The event table (and the step count).
+
+    Examples
+    --------
+    >>> p = LangevinParams.from_delta_tilde(x0=90.0, tau0=0.02, delta_tilde=0.075, eps=60.0, r0=10.0, r1=15.0)
+    >>> ev = simulate_reference(p, 5, seed=1, dt=2e-4)
+    >>> int(ev["flow_id"].nunique())
+    5
+    """
+    n_flows = count("n_flows", n_flows, minimum=1)
+    dt = real("dt", dt, positive=True)
+    fps = real("fps", fps, positive=True)
+    t_max = real("t_max", t_max, positive=True)
+    seg = _segment_settings(fps, w_zero, min_pause, end_quiet, min_flow_mass)
+    rng = np.random.default_rng(seed)
+    n_sub = max(1, int(math.ceil(1.0 / (fps * dt) * (1 - 1e-12))))
+    h = 1.0 / (fps * n_sub)
+    x0, tau0, eps = params.x0, params.tau0, params.eps
+    b = params.delta / x0
+    k_max = int(round(t_max * fps))
+    pad = seg["l_end"] + 8
+    all_series = []
+    steps = 0
+    for lo in range(0, n_flows, batch):
+        n = min(batch, n_flows - lo)
+        g0 = params.r0
+        g1 = params.r10 + params.r1
+        y = (rng.random(n) * (g0 + g1) < g0).astype(np.int8) if g0 > 0 else np.zeros(n, np.int8)
+        x = np.full(n, x0)
+        m = np.zeros(n)
+        ids = np.arange(n)
+        mass_full = np.zeros(n)
+        frames = [mass_full.copy()]
+        absorbed = np.zeros(n, bool)
+        for _frame in range(k_max):
+            if ids.size == 0:
+                break
+            for _ in range(n_sub):
+                xp = np.maximum(x, 0.0)
+                f = -(x * x) * (x - x0) * params.psi_of(x) / (tau0 * x0 * x0)
+                v = b * xp + eps * y
+                xn = x + f * h + np.sqrt(2.0 * v * h) * rng.standard_normal(x.size)
+                m += 0.5 * (x + xn) * h
+                rate = np.where(y == 0, params.r0 * xp / x0, params.r10 + params.r1 * xp / x0)
+                rate = np.where(x > 0, rate, 0.0)
+                flip = rng.random(x.size) < -np.expm1(-rate * h)
+                y = np.where(flip, 1 - y, y).astype(np.int8)
+                x = xn
+                steps += x.size
+                dead = (y == 0) & (x <= 0.0)
+                if dead.any():
+                    m[dead] -= 0.5 * x[dead] * h
+                    x[dead] = 0.0
+                    mass_full[ids[dead]] = m[dead]
+                    absorbed[ids[dead]] = True
+                    keep = ~dead
+                    x, y, m, ids = x[keep], y[keep], m[keep], ids[keep]
+            mass_full[ids] = m
+            frames.append(mass_full.copy())
+        series = np.stack(frames, axis=1)  # (n, frames)
+        for i in range(n):
+            s_i = series[i]
+            if absorbed[i]:
+                s_i = np.concatenate([s_i, np.full(pad, s_i[-1])])
+            all_series.append(s_i)
+    ev = segment(all_series, fps=fps, w_zero=w_zero, min_pause=min_pause, end_quiet=end_quiet,
+                 min_flow_mass=min_flow_mass)
+    return (ev, steps) if return_steps else ev
