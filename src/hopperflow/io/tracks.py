@@ -80,7 +80,9 @@ def _rename(df: pd.DataFrame, mapping: dict, source: str) -> pd.DataFrame:
     if missing:
         hints = []
         for c in missing:
-            close = difflib.get_close_matches(c, [str(x) for x in df.columns], n=1, cutoff=0.6)
+            names = [str(x) for x in df.columns if x not in TRACK_COLUMNS]
+            close = difflib.get_close_matches(c, names, n=1, cutoff=0.6) or \
+                [x for x in names if x.lower().startswith(c) or x.lower().endswith(c)][:1]
             if close:
                 hints.append(f"{close[0]!r} for {c!r}?")
         hint = f" (did you mean {' '.join(hints)} map it with columns={{...}})" if hints else ""
@@ -125,6 +127,7 @@ def _csv_reader(path: Path, mapping: dict, chunk_rows: int | None):
         raise DataFileError(f"{path}: empty file, not a track table") from None
     except Exception as exc:
         raise DataFileError(f"{path}: not a readable CSV file ({type(exc).__name__})") from None
+    _rename(head, mapping, str(path))  # names the missing column with the file's full header
     usecols = _file_columns(mapping, head.columns)
     truncated, _ = _csv_truncated(path)
     try:
@@ -330,6 +333,7 @@ def _raw_chunks(path, *, columns=None, key=None, chunk_rows=None, flows=None, fr
     if fmt == "parquet":
         pf = _parquet_file(path)
         names = pf.schema_arrow.names
+        _rename(pd.DataFrame(columns=names), mapping, source)
         usecols = _file_columns(mapping, names)
         filters = _parquet_filters(mapping, flows, frames)
         try:

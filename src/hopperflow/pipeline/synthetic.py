@@ -63,11 +63,13 @@ class SyntheticRecording:
 
 
 def random_schedule(rng: np.random.Generator, *, p: float, tau_f: float, tau_p: float, fps: float,
-                    min_flow: float = 0.25, min_pause: float = 0.3, max_pauses: int = 50) -> list[tuple[int, int]]:
+                    min_flow: float = 0.25, min_pause: float = 0.3, max_pause: float = 4.5,
+                    max_pauses: int = 50) -> list[tuple[int, int]]:
     """Flow segments (frame ranges relative to the start) of one four-state flow.
 
     Durations are ``min + Exp(mean - min)`` so that no segment is shorter than the segmentation
-    can resolve; the number of pauses is geometric with clog probability ``p``.
+    can resolve, and pauses are redrawn until shorter than ``max_pause`` (a zero-flow interval of
+    5 s is a clog by definition); the number of pauses is geometric with clog probability ``p``.
     """
     segs = []
     t = 0
@@ -77,7 +79,10 @@ def random_schedule(rng: np.random.Generator, *, p: float, tau_f: float, tau_p: 
         t += max(lf, 1)
         if rng.random() < p:
             break
-        lp = int(round((min_pause + rng.exponential(max(tau_p - min_pause, 1e-9))) * fps))
+        lp_s = max_pause
+        while lp_s >= max_pause:
+            lp_s = min_pause + rng.exponential(max(tau_p - min_pause, 1e-9))
+        lp = int(round(lp_s * fps))
         t += max(lp, 1)
     return segs
 
