@@ -248,5 +248,5 @@ def read_arch_table(path) -> pd.DataFrame:
             df["outcome"] = df["outcome"].astype(object).where(df["outcome"].notna(), None)
         for c in ("left_support", "right_support", "detail"):
             if c in df.columns:
-                df[c] = df[c].fillna("")
+                df[c] = df[c].astype(object).where(df[c].notna(), "")
     return df
