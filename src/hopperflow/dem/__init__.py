@@ -1,0 +1,45 @@
+"""The virtual hopper: a quasi-2D recirculating hopper on LAMMPS that flows, pauses and clogs.
+
+Needs the optional extra ``hopperflow[dem]`` (LAMMPS from PyPI, with MPICH).  See ``docs/dem.md``.
+
+Public names: :class:`DEMConfig` (and its sections), :func:`load_dem_config`,
+:func:`default_dem_config`, :func:`run_dem`, :class:`DEMRun`, :class:`VirtualHopper`,
+:class:`FlowResult`, :func:`mass_series_from_truth`, :func:`load_dem_sample`, :class:`LammpsError`.
+"""
+from __future__ import annotations
+
+from ._lammps import LammpsError, lammps_version
+from .config import (
+    CellConfig,
+    ContactConfig,
+    DEMConfig,
+    GrainsConfig,
+    OutputConfig,
+    ProtocolConfig,
+    VibrationConfig,
+    default_dem_config,
+    load_dem_config,
+)
+from .hopper import FlowResult, VirtualHopper
+from .run import DEMRun, mass_series_from_truth, run_dem
+from .sample import load_dem_sample
+
+__all__ = [
+    "DEMConfig",
+    "GrainsConfig",
+    "CellConfig",
+    "ContactConfig",
+    "VibrationConfig",
+    "ProtocolConfig",
+    "OutputConfig",
+    "load_dem_config",
+    "default_dem_config",
+    "run_dem",
+    "DEMRun",
+    "VirtualHopper",
+    "FlowResult",
+    "mass_series_from_truth",
+    "load_dem_sample",
+    "LammpsError",
+    "lammps_version",
+]

@@ -1,0 +1,467 @@
+"""Configuration of the virtual hopper: frozen dataclasses with documented defaults and a TOML round trip.
+
+Every length given in units of the large-grain diameter ``d_L`` says so in its name or docstring;
+everything else is SI (m, s, kg, Hz).  Unknown keys in a TOML file are errors, never ignored.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+from ..errors import DataFileError, ParameterError
+
+__all__ = [
+    "GrainsConfig",
+    "CellConfig",
+    "ContactConfig",
+    "VibrationConfig",
+    "ProtocolConfig",
+    "OutputConfig",
+    "DEMConfig",
+    "load_dem_config",
+    "default_dem_config",
+    "G",
+]
+
+G = 9.81  #: gravitational acceleration (m/s^2)
+
+
+def _check(cond: bool, name: str, msg: str) -> None:
+    if not cond:
+        raise ParameterError(f"{name}: {msg}")
+
+
+@dataclass(frozen=True)
+class GrainsConfig:
+    """The grains: tri-disperse disks of equal height, mass by area.
+
+    Attributes
+    ----------
+    n_grains : int
+        Number of grains (default 1000).
+    diameters_mm : tuple of float
+        Diameters d_S, d_M, d_L (mm); the last is the large grain ``d_L``, the unit of lengths.
+    number_fractions : tuple of float
+        Number fraction of each size (sum 1; default equal numbers).
+    areal_density : float
+        Mass per disk area (kg/m^2); 3.0 is 3.2 mm thick polyethylene.
+    """
+
+    n_grains: int = 1000
+    diameters_mm: tuple[float, ...] = (6.0, 7.4, 8.6)
+    number_fractions: tuple[float, ...] = (1 / 3, 1 / 3, 1 / 3)
+    areal_density: float = 3.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "diameters_mm", tuple(float(d) for d in self.diameters_mm))
+        object.__setattr__(self, "number_fractions", tuple(float(f) for f in self.number_fractions))
+        _check(int(self.n_grains) == self.n_grains and self.n_grains >= 10, "grains.n_grains", f"must be an integer >= 10, got {self.n_grains}")
+        _check(len(self.diameters_mm) >= 1 and all(d > 0 for d in self.diameters_mm), "grains.diameters_mm", "must be positive")
+        _check(list(self.diameters_mm) == sorted(self.diameters_mm), "grains.diameters_mm", "must be increasing (the last is d_L)")
+        _check(len(self.number_fractions) == len(self.diameters_mm), "grains.number_fractions", "needs one fraction per diameter")
+        _check(all(f >= 0 for f in self.number_fractions) and abs(sum(self.number_fractions) - 1) < 1e-6,
+               "grains.number_fractions", "must be >= 0 and sum to 1")
+        _check(self.areal_density > 0, "grains.areal_density", "must be > 0 (kg/m^2)")
+
+    @property
+    def d_L(self) -> float:
+        """Large-grain diameter (m)."""
+        return self.diameters_mm[-1] * 1e-3
+
+    def masses(self) -> tuple[float, ...]:
+        """Mass of each size (kg): areal density times disk area."""
+        return tuple(self.areal_density * math.pi * (d * 1e-3 / 2) ** 2 for d in self.diameters_mm)
+
+
+@dataclass(frozen=True)
+class CellConfig:
+    """The cell: side walls, a flat floor (or a wedge) with a centred outlet.
+
+    Attributes
+    ----------
+    width : float
+        Inner width of the cell (d_L).
+    height : float
+        Usable height above the outlet line (d_L); the fill must fit below it.
+    outlet_width : float
+        Clear width D of the outlet (d_L); the laboratory's main size is 3.86.
+    wedge_angle_deg : float
+        Floor inclination from horizontal (degrees); 0 is the laboratory's flat bottom.
+    wall_disk_diameter : float
+        Diameter of the frozen disks that make the floor (d_L); it is the outlet edge's rounding.
+    """
+
+    width: float = 30.0
+    height: float = 60.0
+    outlet_width: float = 3.86
+    wedge_angle_deg: float = 0.0
+    wall_disk_diameter: float = 0.2
+
+    def __post_init__(self):
+        _check(self.width > 0, "cell.width", "must be > 0 (d_L)")
+        _check(self.height > 0, "cell.height", "must be > 0 (d_L)")
+        _check(self.outlet_width > 0, "cell.outlet_width", f"must be > 0 (d_L), got {self.outlet_width}")
+        _check(self.outlet_width < self.width - 2 * self.wall_disk_diameter, "cell.outlet_width",
+               f"{self.outlet_width} d_L is wider than the cell (width {self.width} d_L)")
+        _check(0 <= self.wedge_angle_deg < 80, "cell.wedge_angle_deg", "must be in [0, 80) degrees")
+        _check(0 < self.wall_disk_diameter <= 0.5, "cell.wall_disk_diameter", "must be in (0, 0.5] d_L")
+
+
+@dataclass(frozen=True)
+class ContactConfig:
+    """Contacts (``gran/hooke/history``) and the dissipation that stands in for the plates.
+
+    Attributes
+    ----------
+    kn : float
+        Normal spring constant (N/m; a 2D stiffness, force per overlap).
+    kt_over_kn : float
+        Tangential over normal stiffness (2/7 is the usual choice).
+    restitution : float
+        Normal coefficient of restitution of a d_M-d_M collision (sets the normal damping).
+    friction : float
+        Coulomb friction coefficient between grains (and grain-floor).
+    wall_friction : float
+        Coulomb friction coefficient with the side walls.
+    plate_drag : float
+        Friction with the front and back plates as a velocity-dependent drag: deceleration rate
+        (1/s), force ``-plate_drag * m * v`` on every grain.
+    rolling_drag : float
+        Rolling resistance, as a drag on the spin: torque ``-rolling_drag * I * omega`` (1/s); 0 is off.
+    steps_per_contact : float
+        Time step = contact time of a d_S-d_S pair divided by this, rounded down to an integer
+        number of steps per camera frame.
+    neighbor_skin : float
+        Neighbour-list skin (d_L).
+    """
+
+    kn: float = 2000.0
+    kt_over_kn: float = 2.0 / 7.0
+    restitution: float = 0.5
+    friction: float = 0.5
+    wall_friction: float = 0.5
+    plate_drag: float = 5.0
+    rolling_drag: float = 0.0
+    steps_per_contact: float = 15.0
+    neighbor_skin: float = 0.12
+
+    def __post_init__(self):
+        _check(self.kn > 0, "contact.kn", "must be > 0 (N/m)")
+        _check(0 < self.kt_over_kn <= 1, "contact.kt_over_kn", "must be in (0, 1]")
+        _check(0 < self.restitution < 1, "contact.restitution", "must be in (0, 1)")
+        _check(self.friction >= 0, "contact.friction", "must be >= 0")
+        _check(self.wall_friction >= 0, "contact.wall_friction", "must be >= 0")
+        _check(self.plate_drag >= 0, "contact.plate_drag", "must be >= 0 (1/s)")
+        _check(self.rolling_drag >= 0, "contact.rolling_drag", "must be >= 0 (1/s)")
+        _check(self.steps_per_contact >= 5, "contact.steps_per_contact", "must be >= 5")
+        _check(0 < self.neighbor_skin <= 1, "contact.neighbor_skin", "must be in (0, 1] d_L")
+
+
+@dataclass(frozen=True)
+class VibrationConfig:
+    """The vibration pulse that starts a flow and the weak continuous background vibration.
+
+    The background is a sinusoidal acceleration of the whole cell, applied (exactly, in the cell's
+    frame) as an oscillating addition to gravity on every grain.  The pulse is an oscillating
+    acceleration of the grains within ``pulse_radius`` of the outlet centre (the speaker).
+
+    Attributes
+    ----------
+    background_gamma : float
+        Peak background acceleration over g (dimensionless Gamma); 0 is off.
+    background_frequency : float
+        Background frequency (Hz).
+    background_angle_deg : float
+        Direction of the background shaking from the horizontal (degrees; 90 is vertical).
+    pulse_gamma : float
+        Peak pulse acceleration over g.
+    pulse_frequency : float
+        Pulse frequency (Hz).
+    pulse_duration : float
+        Pulse length (s).
+    pulse_angle_deg : float
+        Direction of the pulse from the horizontal (degrees).
+    pulse_radius : float
+        Radius of the vibrated zone around the outlet centre (d_L).
+    """
+
+    background_gamma: float = 0.05
+    background_frequency: float = 50.0
+    background_angle_deg: float = 90.0
+    pulse_gamma: float = 3.0
+    pulse_frequency: float = 30.0
+    pulse_duration: float = 0.2
+    pulse_angle_deg: float = 0.0
+    pulse_radius: float = 5.0
+
+    def __post_init__(self):
+        _check(self.background_gamma >= 0, "vibration.background_gamma", "must be >= 0")
+        _check(self.background_frequency > 0, "vibration.background_frequency", "must be > 0 (Hz)")
+        _check(self.pulse_gamma >= 0, "vibration.pulse_gamma", "must be >= 0")
+        _check(self.pulse_frequency > 0, "vibration.pulse_frequency", "must be > 0 (Hz)")
+        _check(self.pulse_duration > 0, "vibration.pulse_duration", "must be > 0 (s)")
+        _check(self.pulse_radius > 0, "vibration.pulse_radius", "must be > 0 (d_L)")
+
+
+@dataclass(frozen=True)
+class ProtocolConfig:
+    """The run protocol: filling, flow starts, stops and the end of a flow.
+
+    Attributes
+    ----------
+    settle_time : float
+        Settling time after the fill, outlet closed (s).
+    complete_after : float
+        A flow is complete when no grain has left for this long (s); the laboratory's 5 s.
+    min_stop : float
+        A gap between exits at least this long is a stop (pause or clog) (s).
+    snapshot_lag : float
+        The stop's snapshot is taken this long after its last exit (s), the start of the stop.
+    start_timeout : float
+        If no grain leaves this long after a pulse ends, pulse again (s).
+    max_pulses : int
+        Pulses tried per flow before it is recorded as ``no_start``.
+    max_flow_time : float
+        A flow still running after this long is cut and recorded as ``truncated`` (s).
+    fps : float
+        Camera frame rate (frames/s); an integer number of time steps per frame.
+    """
+
+    settle_time: float = 1.5
+    complete_after: float = 5.0
+    min_stop: float = 0.25
+    snapshot_lag: float = 0.05
+    start_timeout: float = 1.0
+    max_pulses: int = 5
+    max_flow_time: float = 120.0
+    fps: float = 130.0
+
+    def __post_init__(self):
+        _check(self.settle_time >= 0, "protocol.settle_time", "must be >= 0 (s)")
+        _check(self.complete_after > 0, "protocol.complete_after", "must be > 0 (s)")
+        _check(0 < self.min_stop < self.complete_after, "protocol.min_stop", "must be in (0, complete_after) (s)")
+        _check(0 <= self.snapshot_lag < self.min_stop, "protocol.snapshot_lag", "must be in [0, min_stop) (s)")
+        _check(self.start_timeout > 0, "protocol.start_timeout", "must be > 0 (s)")
+        _check(int(self.max_pulses) == self.max_pulses and self.max_pulses >= 1, "protocol.max_pulses", "must be an integer >= 1")
+        _check(self.max_flow_time > self.complete_after, "protocol.max_flow_time", "must exceed complete_after (s)")
+        _check(self.fps > 0, "protocol.fps", "must be > 0")
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    """What is written.
+
+    Attributes
+    ----------
+    track_half_width : float
+        Tracked window: grains with ``|x - x_outlet| <= track_half_width`` (d_L) ...
+    track_above : float
+        ... and ``y <= track_above`` above the outlet line (d_L) ...
+    track_below : float
+        ... and ``y >= -track_below`` (d_L).  Grains are put back at the top once below it.
+    y_up : bool
+        Write y upwards (True) or as image coordinates, y down from the cell top (False).
+    """
+
+    track_half_width: float = 8.0
+    track_above: float = 10.0
+    track_below: float = 1.5
+    y_up: bool = True
+
+    def __post_init__(self):
+        _check(self.track_half_width > 0, "output.track_half_width", "must be > 0 (d_L)")
+        _check(self.track_above > 0, "output.track_above", "must be > 0 (d_L)")
+        _check(self.track_below >= 0.6, "output.track_below", "must be >= 0.6 d_L (grains leave the field below it)")
+
+
+_SECTIONS = {
+    "grains": GrainsConfig,
+    "cell": CellConfig,
+    "contact": ContactConfig,
+    "vibration": VibrationConfig,
+    "protocol": ProtocolConfig,
+    "output": OutputConfig,
+}
+
+
+@dataclass(frozen=True)
+class DEMConfig:
+    """The whole virtual-hopper configuration (one TOML file, one table per section).
+
+    Examples
+    --------
+    >>> cfg = DEMConfig()
+    >>> cfg.cell.outlet_width
+    3.86
+    >>> cfg2 = cfg.replace(cell={"outlet_width": 3.0}, grains={"n_grains": 300})
+    >>> cfg2.cell.outlet_width, cfg2.grains.n_grains
+    (3.0, 300)
+    >>> DEMConfig.from_dict(cfg2.to_dict()) == cfg2
+    True
+    """
+
+    grains: GrainsConfig = field(default_factory=GrainsConfig)
+    cell: CellConfig = field(default_factory=CellConfig)
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    vibration: VibrationConfig = field(default_factory=VibrationConfig)
+    protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+
+    # ---- conversions -------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """Nested plain dict (tuples as lists), as written to TOML and meta.json."""
+        out = {}
+        for name in _SECTIONS:
+            sec = getattr(self, name)
+            out[name] = {f.name: (list(v) if isinstance(v := getattr(sec, f.name), tuple) else v) for f in fields(sec)}
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict, *, source: str = "config") -> "DEMConfig":
+        """Build from a nested dict; unknown tables or keys raise :class:`ParameterError`."""
+        if not isinstance(data, dict):
+            raise ParameterError(f"{source}: expected a table of sections")
+        kwargs = {}
+        for name, value in data.items():
+            if name == "meta":
+                continue
+            if name not in _SECTIONS:
+                raise ParameterError(f"{source}: unknown section [{name}] (known: {', '.join(_SECTIONS)})")
+            if not isinstance(value, dict):
+                raise ParameterError(f"{source}: [{name}] must be a table")
+            klass = _SECTIONS[name]
+            known = {f.name: f for f in fields(klass)}
+            for key in value:
+                if key not in known:
+                    raise ParameterError(f"{source}: unknown key {name}.{key} (known: {', '.join(known)})")
+            vals = {}
+            for key, v in value.items():
+                default = known[key].default
+                if isinstance(default, bool):
+                    if not isinstance(v, bool):
+                        raise ParameterError(f"{source}: {name}.{key} must be true or false, got {v!r}")
+                elif isinstance(default, int):
+                    if isinstance(v, bool) or not isinstance(v, (int, float)) or int(v) != v:
+                        raise ParameterError(f"{source}: {name}.{key} must be an integer, got {v!r}")
+                    v = int(v)
+                elif isinstance(default, float):
+                    if isinstance(v, bool) or not isinstance(v, (int, float)):
+                        raise ParameterError(f"{source}: {name}.{key} must be a number, got {v!r}")
+                    v = float(v)
+                elif isinstance(default, tuple):
+                    if not isinstance(v, (list, tuple)) or not all(isinstance(e, (int, float)) and not isinstance(e, bool) for e in v):
+                        raise ParameterError(f"{source}: {name}.{key} must be a list of numbers, got {v!r}")
+                    v = tuple(float(e) for e in v)
+                vals[key] = v
+            kwargs[name] = klass(**vals)
+        return cls(**kwargs)
+
+    def replace(self, **sections: dict) -> "DEMConfig":
+        """A copy with some keys of some sections changed, e.g. ``replace(cell={"outlet_width": 3})``."""
+        data = self.to_dict()
+        for name, changes in sections.items():
+            if name not in _SECTIONS:
+                raise ParameterError(f"unknown section {name!r} (known: {', '.join(_SECTIONS)})")
+            data[name].update(changes)
+        return DEMConfig.from_dict(data)
+
+    def to_toml(self) -> str:
+        """The configuration as TOML text (every key written)."""
+        lines = []
+        for name, sec in self.to_dict().items():
+            lines.append(f"[{name}]")
+            for key, v in sec.items():
+                lines.append(f"{key} = {_toml_value(v)}")
+            lines.append("")
+        return "\n".join(lines)
+
+    # ---- derived quantities ------------------------------------------------------------------
+    def masses(self) -> tuple[float, ...]:
+        """Grain masses (kg) per size."""
+        return self.grains.masses()
+
+    def contact_time(self) -> float:
+        """Duration of a d_S-d_S contact (s), the shortest one, damping included."""
+        m = self.masses()
+        meff = m[0] / 2
+        gam = self.damping_gamma()
+        w2 = self.contact.kn / meff - gam ** 2 / 4
+        if w2 <= 0:
+            raise ParameterError("contact.restitution: overdamped d_S-d_S contact")
+        return math.pi / math.sqrt(w2)
+
+    def damping_gamma(self) -> float:
+        """LAMMPS ``gamma_n`` (1/s) giving ``restitution`` for a d_M-d_M collision."""
+        m = self.masses()
+        meff = m[len(m) // 2] / 2
+        w0 = math.sqrt(self.contact.kn / meff)
+        ln_e = math.log(self.contact.restitution)
+        return 2 * w0 * (-ln_e) / math.sqrt(math.pi ** 2 + ln_e ** 2)
+
+    def steps_per_frame(self) -> int:
+        """Integer number of time steps per camera frame."""
+        dt_target = self.contact_time() / self.contact.steps_per_contact
+        return max(1, math.ceil((1.0 / self.protocol.fps) / dt_target))
+
+    def timestep(self) -> float:
+        """The time step (s): exactly one frame over :meth:`steps_per_frame`."""
+        return (1.0 / self.protocol.fps) / self.steps_per_frame()
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(e) for e in v) + "]"
+    raise TypeError(type(v))
+
+
+def default_dem_config() -> DEMConfig:
+    """The shipped default configuration (``hopperflow/data/dem/default.toml``).
+
+    Examples
+    --------
+    >>> default_dem_config().cell.outlet_width
+    3.86
+    """
+    from importlib import resources
+
+    path = resources.files("hopperflow") / "data" / "dem" / "default.toml"
+    return load_dem_config(path)
+
+
+def load_dem_config(path) -> DEMConfig:
+    """Read a TOML configuration; missing keys take the dataclass defaults, unknown keys are errors.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The TOML file.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "dem.toml"
+    >>> _ = p.write_text("[cell]\\noutlet_width = 3.0\\n")
+    >>> load_dem_config(p).cell.outlet_width
+    3.0
+    """
+    p = Path(str(path)) if not hasattr(path, "read_text") else path
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise DataFileError(f"{path}: configuration file not found") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise DataFileError(f"{path}: not valid TOML ({exc})") from None
+    return DEMConfig.from_dict(data, source=str(path))

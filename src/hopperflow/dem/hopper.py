@@ -1,0 +1,567 @@
+"""The virtual hopper: one serial LAMMPS simulation of a quasi-2D recirculating hopper.
+
+The model (see ``docs/dem.md``): 2D disks (``atom_style sphere``, ``fix enforce2d``, ``fix nve/sphere
+disc``) with ``gran/hooke/history`` contacts (Hookean spring, viscous damping, Coulomb friction with
+tangential history); a floor made of frozen small disks with a centred outlet; flat side walls
+(``fix wall/gran``); the front and back plates as a velocity drag (``fix viscous``); the background
+vibration as an oscillating part of gravity (the cell's frame is accelerated, so every grain feels
+``-m a(t)``); the starting pulse as an oscillating acceleration of the grains near the outlet.
+Grains that have left through the outlet are put back on top of the pile, without overlap.
+
+Lengths inside LAMMPS are metres with the outlet centre at ``(W/2, 0)``; outputs are in mm.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from ..errors import ParameterError
+from ._lammps import LammpsError, new_lammps
+from .config import G, DEMConfig
+
+__all__ = ["VirtualHopper", "FlowResult"]
+
+log = logging.getLogger(__name__)
+
+WALL_TYPE_OFFSET = 1
+
+
+def _f(v) -> str:
+    return repr(float(v))
+  # wall disks have type n_sizes + 1
+
+
+@dataclass
+class FlowResult:
+    """What one flow produced.
+
+    Attributes
+    ----------
+    flow_id : int
+    status : str
+        ``'clog'`` (no exit for ``complete_after``), ``'truncated'`` (cut at ``max_flow_time``) or
+        ``'no_start'`` (no grain left after ``max_pulses`` pulses).
+    tracks : pandas.DataFrame
+        ``flow_id, frame, particle, x, y, diameter`` (mm) of the grains in the tracked window.
+    truth : pandas.DataFrame
+        ``flow_id, particle, frame, mass`` per grain exit (mass in m_L).
+    snapshots : pandas.DataFrame
+        ``event_id, flow_id, frame, particle, x, y, diameter, outcome, duration`` (mm, s).
+    summary : dict
+        Per-flow numbers (frames, mass, exits, pauses, pulses, status, start time).
+    """
+
+    flow_id: int
+    status: str
+    tracks: pd.DataFrame
+    truth: pd.DataFrame
+    snapshots: pd.DataFrame
+    summary: dict = field(default_factory=dict)
+
+
+class VirtualHopper:
+    """A LAMMPS hopper that runs flow after flow (one serial LAMMPS instance).
+
+    Build it with :meth:`fill` (a new packing, filled and settled with the outlet closed) or
+    :meth:`from_restart`; run flows with :meth:`run_flow`; :meth:`save` writes a checkpoint from
+    which :meth:`from_restart` continues.
+
+    Parameters
+    ----------
+    config : DEMConfig
+    rng : numpy.random.Generator
+        Used for the fill and for the positions where recirculated grains are put back.
+    """
+
+    def __init__(self, config: DEMConfig, rng: np.random.Generator):
+        self.cfg = config
+        self.rng = rng
+        g = config.grains
+        self.d_L = g.d_L
+        self.W = config.cell.width * self.d_L
+        self.D = config.cell.outlet_width * self.d_L
+        self.xc = self.W / 2
+        self.H = config.cell.height * self.d_L
+        self.ybot = -(config.output.track_below + 2.5) * self.d_L
+        self.n = int(g.n_grains)
+        self.nsizes = len(g.diameters_mm)
+        self.diam = np.array(g.diameters_mm) * 1e-3
+        self.mass = np.array(config.masses())
+        self.dt = config.timestep()
+        self.spf = config.steps_per_frame()
+        self.fps = config.protocol.fps
+        self.dw = config.cell.wall_disk_diameter * self.d_L
+        self.lmp = None
+        self.need_setup = True
+        self.t0 = 0.0  # simulated time at the start of the current LAMMPS run segment (s)
+        self.track_id = np.arange(self.n, dtype=np.int64)  # per grain (index = tag - 1)
+        self.next_track_id = self.n
+        self.next_event_id = 0
+        self.types = None  # per grain size index
+        self._check_geometry()
+
+    # ------------------------------------------------------------------ geometry
+    def _check_geometry(self) -> None:
+        if self.D >= self.W - 2 * self.dw:
+            raise ParameterError(f"cell.outlet_width: {self.cfg.cell.outlet_width} d_L is wider than the cell")
+
+    def floor_height(self, x: np.ndarray) -> np.ndarray:
+        """Height of the floor surface (m) at ``x`` (m); 0 across the outlet."""
+        th = math.radians(self.cfg.cell.wedge_angle_deg)
+        return np.maximum(0.0, math.tan(th) * (np.abs(x - self.xc) - self.D / 2))
+
+    def _wall_disks(self) -> np.ndarray:
+        th = math.radians(self.cfg.cell.wedge_angle_deg)
+        r = self.dw / 2
+        step = 0.5 * self.dw
+        pts = []
+        for side in (+1, -1):
+            u = np.array([side * math.cos(th), math.sin(th)])
+            nrm = np.array([side * math.sin(th), -math.cos(th)])
+            p0 = np.array([self.xc + side * self.D / 2, 0.0]) + r * nrm - side * np.array([nrm[0] * 0, 0])
+            # shift so that the disk's inner edge is at the outlet edge (clear width D)
+            p0[0] = self.xc + side * (self.D / 2 + r)
+            length = (self.W / 2 - self.D / 2 - r) / max(math.cos(th), 1e-9)
+            s = np.arange(0.0, length + step, step)
+            pts.append(p0[None, :] + s[:, None] * u[None, :])
+        pts = np.concatenate(pts)
+        keep = (pts[:, 0] > -r) & (pts[:, 0] < self.W + r)
+        return pts[keep]
+
+    def _fill_positions(self) -> tuple[np.ndarray, np.ndarray]:
+        g = self.cfg.grains
+        counts = np.floor(np.array(g.number_fractions) * self.n).astype(int)
+        counts[-1] += self.n - counts.sum()
+        types = np.repeat(np.arange(self.nsizes), counts)
+        self.rng.shuffle(types)
+        s = 1.06 * self.diam.max()
+        ncol = int((self.W - 0.02 * s) // s)
+        if ncol < 1:
+            raise ParameterError("cell.width: narrower than one grain")
+        xs = (np.arange(ncol) + 0.5) * (self.W / ncol)
+        pos = []
+        row = 0
+        while len(pos) < self.n:
+            y = s / 2 + row * s
+            for x in xs:
+                if y - s / 2 >= float(self.floor_height(np.array([x]))[0]) and len(pos) < self.n:
+                    pos.append((x + self.rng.uniform(-0.02, 0.02) * s, y))
+            row += 1
+            if y + s / 2 > self.H:
+                raise ParameterError(
+                    f"grains.n_grains: {self.n} grains do not fit in a {self.cfg.cell.width:g} x "
+                    f"{self.cfg.cell.height:g} d_L cell (raise cell.height or lower n_grains)")
+        return np.array(pos), types
+
+    # ------------------------------------------------------------------ LAMMPS plumbing
+    def cmd(self, text: str) -> None:
+        """Run LAMMPS commands; a LAMMPS error becomes :class:`LammpsError` with its message."""
+        try:
+            self.lmp.commands_string(text)
+        except Exception as exc:
+            msg = " ".join(str(exc).split("\n")[0].split())
+            raise LammpsError(f"LAMMPS: {msg}") from None
+
+    def _pair_args(self, mu: float) -> str:
+        c = self.cfg.contact
+        gam = self.cfg.damping_gamma()
+        return f"{_f(c.kn)} {_f(c.kn * c.kt_over_kn)} {_f(gam)} {_f(0.5 * gam)} {_f(mu)} 1"
+
+    def _create_box(self) -> None:
+        c = self.cfg.contact
+        self.lmp = new_lammps()
+        ntypes = self.nsizes + WALL_TYPE_OFFSET
+        self.cmd(f"""
+units si
+dimension 2
+atom_style sphere
+atom_modify map array sort 0 0
+boundary f f p
+region box block {_f(-0.5 * self.dw)} {_f(self.W + 0.5 * self.dw)} {_f(self.ybot)} {_f(self.H)} {_f(-0.5 * self.d_L)} {_f(0.5 * self.d_L)}
+create_box {ntypes} box
+pair_style gran/hooke/history {self._pair_args(c.friction)}
+pair_coeff * *
+""")
+
+    def _setup_common(self) -> None:
+        """Everything that a restart file does not keep: neighbour settings, fixes, variables."""
+        c = self.cfg.contact
+        v = self.cfg.vibration
+        wt = self.nsizes + 1
+        grain_types = " ".join(str(t + 1) for t in range(self.nsizes))
+        mL = self.mass[-1]
+        scale = " ".join(f"scale {t + 1} {_f(self.mass[t] / mL)}" for t in range(self.nsizes))
+        inertia = 0.5 * self.mass * (self.diam / 2) ** 2
+        rscale = " ".join(f"scale {t + 1} {_f(inertia[t] / inertia[-1])}" for t in range(self.nsizes))
+        th = math.radians(v.background_angle_deg)
+        ab = v.background_gamma * G
+        w = 2 * math.pi * v.background_frequency
+        tt = f"({_f(self.t0)}+step*dt)"
+        self.cmd(f"""
+timestep {_f(self.dt)}
+neighbor {_f(c.neighbor_skin * self.d_L)} bin
+neigh_modify delay 0 every 1 check yes exclude type {wt} {wt}
+comm_modify vel yes
+thermo 0
+group grains type {grain_types}
+group walls type {wt}
+fix integ grains nve/sphere disc
+fix twod all enforce2d
+fix freeze walls freeze
+fix side grains wall/gran hooke/history {self._pair_args(c.wall_friction)} xplane 0.0 {_f(self.W)}
+variable gx equal "{_f(ab * math.cos(th))}*sin({_f(w)}*{tt})"
+variable gy equal "{_f(-G)}+{_f(ab * math.sin(th))}*sin({_f(w)}*{tt})"
+variable gm equal "sqrt(v_gx*v_gx+v_gy*v_gy)"
+fix grav grains gravity v_gm vector v_gx v_gy 0.0
+""")
+        if c.plate_drag > 0:
+            self.cmd(f"fix plates grains viscous {_f(c.plate_drag * mL)} {scale}")
+        if c.rolling_drag > 0:
+            self.cmd(f"fix roll grains viscous/sphere {_f(c.rolling_drag * inertia[-1])} {rscale}")
+        self.need_setup = True
+
+    def _arrays(self):
+        L = self.lmp.numpy
+        x = L.extract_atom("x")
+        return x
+
+    def _check_count(self) -> None:
+        nat = self.lmp.get_natoms()
+        if nat != self.n + self.nwall:
+            raise LammpsError(f"LAMMPS lost grains: {self.n + self.nwall - nat} atoms left the box")
+
+    def run_frames(self, nframes: int = 1) -> None:
+        """Advance ``nframes`` camera frames."""
+        steps = self.spf * nframes
+        pre = "yes" if self.need_setup else "no"
+        self.cmd(f"run {steps} pre {pre} post no")
+        self.need_setup = False
+
+    # ------------------------------------------------------------------ building
+    def fill(self) -> "VirtualHopper":
+        """Create the cell and the grains, close the outlet, let the grains settle, open it."""
+        self._create_box()
+        pos, types = self._fill_positions()
+        walls = self._wall_disks()
+        self.nwall = len(walls)
+        self.types = types
+        n = self.n
+        xyz = np.zeros((n, 3))
+        xyz[:, :2] = pos
+        self._create(np.arange(1, n + 1), types + 1, xyz)
+        wxyz = np.zeros((self.nwall, 3))
+        wxyz[:, :2] = walls
+        self._create(np.arange(n + 1, n + self.nwall + 1), np.full(self.nwall, self.nsizes + 1), wxyz)
+        for t in range(self.nsizes):
+            self.cmd(f"set type {t + 1} diameter {_f(self.diam[t])}\nset type {t + 1} mass {_f(self.mass[t])}")
+        self.cmd(f"set type {self.nsizes + 1} diameter {_f(self.dw)}\nset type {self.nsizes + 1} mass {_f(self.mass[-1])}")
+        self._setup_common()
+        c = self.cfg.contact
+        self.cmd(f"fix plug grains wall/gran hooke/history {self._pair_args(c.friction)} yplane 0.0 NULL")
+        nset = max(1, int(round(self.cfg.protocol.settle_time * self.fps)))
+        self.run_frames(nset)
+        self._check_count()
+        self.cmd("unfix plug")
+        self.need_setup = True
+        self.t0 += nset / self.fps
+        self.cmd("reset_timestep 0")
+        self._redefine_time_vars()
+        return self
+
+    def _create(self, ids, types, xyz) -> None:
+        try:
+            made = self.lmp.create_atoms(len(ids), [int(i) for i in ids], [int(t) for t in types],
+                                         [float(v) for v in xyz.ravel()])
+        except Exception as exc:
+            raise LammpsError(f"LAMMPS: {str(exc).splitlines()[0]}") from None
+        if made != len(ids):
+            raise LammpsError(f"LAMMPS created {made} of {len(ids)} atoms (outside the box?)")
+
+    def _redefine_time_vars(self) -> None:
+        v = self.cfg.vibration
+        th = math.radians(v.background_angle_deg)
+        ab = v.background_gamma * G
+        w = 2 * math.pi * v.background_frequency
+        tt = f"({_f(self.t0)}+step*dt)"
+        self.cmd(f"""
+variable gx equal "{_f(ab * math.cos(th))}*sin({_f(w)}*{tt})"
+variable gy equal "{_f(-G)}+{_f(ab * math.sin(th))}*sin({_f(w)}*{tt})"
+""")
+
+    # ------------------------------------------------------------------ checkpoints
+    def save(self, restart_path) -> dict:
+        """Write a LAMMPS restart file and return the Python-side state (JSON-able)."""
+        self.cmd(f"write_restart {restart_path}")
+        return {
+            "t0": self.t0,
+            "track_id": self.track_id.tolist(),
+            "next_track_id": int(self.next_track_id),
+            "next_event_id": int(self.next_event_id),
+            "types": self.types.tolist(),
+            "nwall": int(self.nwall),
+            "rng": self.rng.bit_generator.state,
+        }
+
+    @classmethod
+    def from_restart(cls, config: DEMConfig, restart_path, state: dict) -> "VirtualHopper":
+        """Continue from :meth:`save`'s restart file and state."""
+        rng = np.random.default_rng()
+        rng.bit_generator.state = state["rng"]
+        self = cls(config, rng)
+        self.t0 = float(state["t0"])
+        self.track_id = np.asarray(state["track_id"], dtype=np.int64)
+        self.next_track_id = int(state["next_track_id"])
+        self.next_event_id = int(state["next_event_id"])
+        self.types = np.asarray(state["types"], dtype=np.int64)
+        self.nwall = int(state["nwall"])
+        self.lmp = new_lammps()
+        self.cmd(f"read_restart {restart_path}")
+        self.cmd("reset_timestep 0")
+        self._setup_common()
+        self._check_count()
+        return self
+
+    def close(self) -> None:
+        if self.lmp is not None:
+            self.lmp.close()
+            self.lmp = None
+
+    # ------------------------------------------------------------------ state access
+    def positions(self) -> np.ndarray:
+        """Grain centres (m), shape (n, 2), index = LAMMPS id - 1."""
+        x = self.lmp.numpy.extract_atom("x")
+        return np.array(x[: self.n, :2])
+
+    def _reinsert(self, idx: np.ndarray) -> None:
+        """Put grains ``idx`` back on top of the pile at random x, touching nothing."""
+        L = self.lmp.numpy
+        x = L.extract_atom("x")
+        v = L.extract_atom("v")
+        om = L.extract_atom("omega")
+        pos = x[: self.n, :2]
+        rad = self.diam[self.types] / 2
+        for i in idx:
+            r = rad[i]
+            others = np.ones(self.n, bool)
+            others[i] = False
+            for _ in range(20):
+                xi = self.rng.uniform(r * 1.001, self.W - r * 1.001)
+                dx = pos[others, 0] - xi
+                rr = rad[others] + r
+                near = np.abs(dx) < rr
+                ys = pos[others, 1][near] + np.sqrt(rr[near] ** 2 - dx[near] ** 2)
+                yi = (ys.max() if ys.size else float(self.floor_height(np.array([xi]))[0]) + r) + 1e-3 * r
+                if yi + r < self.H:
+                    break
+            else:
+                raise ParameterError(
+                    f"grains.n_grains: no room at the top of the cell to put a grain back (raise cell.height)")
+            x[i, 0] = xi
+            x[i, 1] = yi
+            v[i, :] = 0.0
+            om[i, :] = 0.0
+            self.track_id[i] = self.next_track_id
+            self.next_track_id += 1
+
+    # ------------------------------------------------------------------ pulses
+    def _pulse_on(self, t_start: float) -> None:
+        v = self.cfg.vibration
+        th = math.radians(v.pulse_angle_deg)
+        a = v.pulse_gamma * G
+        w = 2 * math.pi * v.pulse_frequency
+        R = v.pulse_radius * self.d_L
+        self.cmd(f"""
+region pulsezone cylinder z {_f(self.xc)} 0.0 {_f(R)} INF INF
+variable pa equal "{_f(a)}*sin({_f(w)}*(step*dt-{_f(t_start)}))"
+variable pfx atom "mass*v_pa*{_f(math.cos(th))}"
+variable pfy atom "mass*v_pa*{_f(math.sin(th))}"
+fix pulse grains addforce v_pfx v_pfy 0.0 region pulsezone
+""")
+        self.need_setup = True
+
+    def _pulse_off(self) -> None:
+        self.cmd("unfix pulse\nregion pulsezone delete")
+        self.need_setup = True
+
+    # ------------------------------------------------------------------ one flow
+    def run_flow(self, flow_id: int, *, progress=None) -> FlowResult:
+        """Run one flow: pulse, flow with stops, until no grain has left for ``complete_after``.
+
+        Parameters
+        ----------
+        flow_id : int
+        progress : callable, optional
+            Called as ``progress(frame, mass_mL)`` after every frame.
+        """
+        P = self.cfg.protocol
+        O = self.cfg.output
+        fps = self.fps
+        lag_f = int(round(P.snapshot_lag * fps))
+        stop_f = max(lag_f + 1, int(round(P.min_stop * fps)))
+        done_f = int(round(P.complete_after * fps))
+        pulse_f = max(1, int(round(self.cfg.vibration.pulse_duration * fps)))
+        timeout_f = int(round(P.start_timeout * fps))
+        max_f = int(round(P.max_flow_time * fps))
+        n = self.n
+        self.cmd("reset_timestep 0")
+        self._redefine_time_vars()
+        self.need_setup = True
+        diam_mm = (self.diam * 1e3)[self.types]
+        mass_mL = (self.diam[self.types] / self.diam[-1]) ** 2
+        hw = O.track_half_width * self.d_L
+        y_above = O.track_above * self.d_L
+        y_below = -O.track_below * self.d_L
+        y_img = self.H  # image coordinates: y down from the top of the cell
+        exited = np.zeros(n, bool)
+        tr_f, tr_p, tr_x, tr_y, tr_d = [], [], [], [], []
+        truth = []
+        snaps = []
+        pending = None
+        candidate = None
+        last_exit = None
+        pulses = 1
+        pulse_end = pulse_f
+        self._pulse_on(0.0)
+        pulse_active = True
+        status = "clog"
+        mass_total = 0.0
+        n_pauses = 0
+
+        def record(frame, pos):
+            m = (np.abs(pos[:, 0] - self.xc) <= hw) & (pos[:, 1] <= y_above) & (pos[:, 1] >= y_below)
+            tr_f.append(np.full(int(m.sum()), frame, np.int32))
+            tr_p.append(self.track_id[m].astype(np.int64))
+            tr_x.append((pos[m, 0] * 1e3).astype(np.float64))
+            yy = pos[m, 1] if O.y_up else (y_img - pos[m, 1])
+            tr_y.append((yy * 1e3).astype(np.float64))
+            tr_d.append(diam_mm[m])
+
+        pos = self.positions()
+        record(0, pos)
+        frame = 0
+        while True:
+            self.run_frames(1)
+            frame += 1
+            self._check_count()
+            pos = self.positions()
+            if not np.isfinite(pos).all():
+                raise LammpsError("LAMMPS produced non-finite positions (time step too large?)")
+            new = np.flatnonzero((pos[:, 1] < 0.0) & ~exited)
+            if new.size:
+                exited[new] = True
+                for i in new:
+                    truth.append((flow_id, int(self.track_id[i]), frame, float(mass_mL[i])))
+                mass_total += float(mass_mL[new].sum())
+            record(frame, pos)
+            gone = np.flatnonzero(pos[:, 1] < y_below)
+            if gone.size:
+                missing = gone[~exited[gone]]
+                for i in missing:  # cannot happen at these speeds; counted anyway
+                    truth.append((flow_id, int(self.track_id[i]), frame, float(mass_mL[i])))
+                    mass_total += float(mass_mL[i])
+                self._reinsert(gone)
+                exited[gone] = False
+                pos = self.positions()
+            if progress is not None:
+                progress(frame, mass_total)
+            if pulse_active and frame >= pulse_end:
+                self._pulse_off()
+                pulse_active = False
+            if new.size:
+                if pending is not None:
+                    pending["outcome"] = "pause"
+                    pending["duration"] = (frame - last_exit) / fps
+                    snaps.append(pending)
+                    n_pauses += 1
+                    pending = None
+                last_exit = frame
+                candidate = None
+            elif last_exit is not None:
+                gap = frame - last_exit
+                if gap == lag_f:
+                    candidate = (frame, pos.copy(), self.track_id.copy())
+                if gap == stop_f and candidate is not None:
+                    pending = {"frame": candidate[0], "pos": candidate[1], "ids": candidate[2]}
+                if gap >= done_f:
+                    if pending is not None:
+                        pending["outcome"] = "clog"
+                        pending["duration"] = float("nan")
+                        snaps.append(pending)
+                    pending = None
+                    status = "clog"
+                    break
+            elif not pulse_active and frame >= pulse_end + timeout_f:
+                if pulses >= P.max_pulses:
+                    status = "no_start"
+                    break
+                pulses += 1
+                self._pulse_on(frame / fps)
+                pulse_active = True
+                pulse_end = frame + pulse_f
+            if frame >= max_f:
+                status = "truncated"
+                break
+        if pulse_active:
+            self._pulse_off()
+        self.t0 += frame / fps
+        if lag_f == 0 and False:  # pragma: no cover
+            pass
+        tracks = pd.DataFrame({
+            "flow_id": np.int32(flow_id),
+            "frame": np.concatenate(tr_f),
+            "particle": np.concatenate(tr_p),
+            "x": np.concatenate(tr_x),
+            "y": np.concatenate(tr_y),
+            "diameter": np.concatenate(tr_d),
+        })
+        tracks["flow_id"] = tracks["flow_id"].astype(np.int32)
+        truth_df = pd.DataFrame(truth, columns=["flow_id", "particle", "frame", "mass"]).astype(
+            {"flow_id": np.int32, "particle": np.int64, "frame": np.int32, "mass": np.float64})
+        snap_rows = []
+        for s in snaps:
+            eid = self.next_event_id
+            self.next_event_id += 1
+            p = s["pos"]
+            yy = p[:, 1] if O.y_up else (y_img - p[:, 1])
+            snap_rows.append(pd.DataFrame({
+                "event_id": np.int64(eid),
+                "flow_id": np.int32(flow_id),
+                "frame": np.int32(s["frame"]),
+                "particle": s["ids"],
+                "x": p[:, 0] * 1e3,
+                "y": yy * 1e3,
+                "diameter": diam_mm,
+                "outcome": s["outcome"],
+                "duration": float(s["duration"]),
+            }))
+        snap_df = pd.concat(snap_rows, ignore_index=True) if snap_rows else _empty_snapshots()
+        snap_df = snap_df.astype({"event_id": np.int64, "flow_id": np.int32, "frame": np.int32, "particle": np.int64})
+        first = int(truth_df["frame"].min()) if len(truth_df) else -1
+        last = int(truth_df["frame"].max()) if len(truth_df) else -1
+        summary = {
+            "flow_id": int(flow_id),
+            "status": status,
+            "n_frames": int(frame + 1),
+            "n_exits": int(len(truth_df)),
+            "mass": float(mass_total),
+            "first_exit_frame": first,
+            "last_exit_frame": last,
+            "n_pauses": int(n_pauses),
+            "n_pulses": int(pulses),
+            "t_start": float(self.t0 - frame / fps),
+        }
+        return FlowResult(flow_id, status, tracks, truth_df, snap_df, summary)
+
+
+def _empty_snapshots() -> pd.DataFrame:
+    return pd.DataFrame({
+        "event_id": pd.Series(dtype=np.int64), "flow_id": pd.Series(dtype=np.int32),
+        "frame": pd.Series(dtype=np.int32), "particle": pd.Series(dtype=np.int64),
+        "x": pd.Series(dtype=np.float64), "y": pd.Series(dtype=np.float64),
+        "diameter": pd.Series(dtype=np.float64), "outcome": pd.Series(dtype=object),
+        "duration": pd.Series(dtype=np.float64),
+    })

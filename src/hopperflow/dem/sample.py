@@ -1,0 +1,98 @@
+"""The small sample made by the virtual hopper and shipped in the package, and the script that makes it.
+
+``hopperflow/data/dem/sample_mass.parquet``: the engine's M(t) per flow (``flow_id, frame, t, mass``, m_L);
+``sample_flows.parquet``: one row per flow; ``sample_snapshots.parquet``: labelled stop snapshots
+(``event_id, flow_id, frame, particle, x, y, diameter, outcome, duration``, mm, y up);
+``sample_meta.json``: the run's metadata.  Regenerate with
+``python -m hopperflow.dem.sample OUTDIR --flows N --seed S`` (see :func:`make_sample`).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from importlib import resources
+from pathlib import Path
+
+import pandas as pd
+
+__all__ = ["load_dem_sample", "make_sample"]
+
+
+def _data_dir():
+    return resources.files("hopperflow") / "data" / "dem"
+
+
+def load_dem_sample() -> dict:
+    """Load the shipped sample.
+
+    Returns
+    -------
+    dict
+        ``{"mass": DataFrame, "flows": DataFrame, "snapshots": DataFrame, "meta": dict}``.
+
+    Examples
+    --------
+    >>> s = load_dem_sample()
+    >>> sorted(s)
+    ['flows', 'mass', 'meta', 'snapshots']
+    >>> set(s["snapshots"]["outcome"]) <= {"pause", "clog"}
+    True
+    """
+    d = _data_dir()
+    out = {}
+    for key in ("mass", "flows", "snapshots"):
+        with resources.as_file(d / f"sample_{key}.parquet") as p:
+            out[key] = pd.read_parquet(p)
+    out["meta"] = json.loads((d / "sample_meta.json").read_text())
+    return out
+
+
+def make_sample(run_dir, dest, *, max_snapshot_events: int | None = None) -> None:
+    """Reduce a :func:`hopperflow.dem.run_dem` folder to the shipped sample files in ``dest``.
+
+    Parameters
+    ----------
+    run_dir : str or os.PathLike
+        A folder written by ``hopperflow dem run``.
+    dest : str or os.PathLike
+        Where the ``sample_*`` files go (``src/hopperflow/data/dem`` to update the package).
+    max_snapshot_events : int, optional
+        Keep at most this many stop snapshots (the first ones).
+    """
+    from ..io._atomic import atomic_path
+    from .run import mass_series_from_truth
+
+    run_dir, dest = Path(run_dir), Path(dest)
+    meta = json.loads((run_dir / "meta.json").read_text())
+    flows = pd.read_parquet(run_dir / "flows.parquet")
+    truth = pd.read_parquet(run_dir / "truth.parquet")
+    snaps = pd.read_parquet(run_dir / "snapshots.parquet")
+    if max_snapshot_events is not None:
+        keep = sorted(snaps["event_id"].unique())[:max_snapshot_events]
+        snaps = snaps[snaps["event_id"].isin(keep)]
+    mass = mass_series_from_truth(truth, flows, fps=meta["fps"])
+    mass["mass"] = mass["mass"].astype("float32")
+    mass["t"] = mass["t"].astype("float32")
+    snaps = snaps.astype({"x": "float32", "y": "float32", "diameter": "float32"})
+    for name, df in (("mass", mass), ("flows", flows), ("snapshots", snaps)):
+        with atomic_path(dest / f"sample_{name}.parquet") as tmp:
+            df.to_parquet(tmp, index=False, compression="zstd")
+    with atomic_path(dest / "sample_meta.json") as tmp:
+        tmp.write_text(json.dumps(meta, indent=2))
+
+
+def main(argv=None) -> None:  # pragma: no cover - a script
+    ap = argparse.ArgumentParser(description="Regenerate the shipped virtual-hopper sample.")
+    ap.add_argument("run_dir", help="folder for the DEM run (resumed if present)")
+    ap.add_argument("--flows", type=int, default=30)
+    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--dest", default=str(Path(__file__).resolve().parents[1] / "data" / "dem"))
+    a = ap.parse_args(argv)
+    from .run import run_dem
+
+    run_dem(None, n_flows=a.flows, seed=a.seed, out=a.run_dir, progress=True)
+    make_sample(a.run_dir, a.dest)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,220 @@
+"""The virtual hopper on LAMMPS, CI-sized: a few hundred grains, a small outlet, short waits.
+
+Checks: the run completes and writes the documented files; the engine's exits agree with the
+grains' own tracks; recirculation conserves the number of grains and puts grains back without
+overlap; stop snapshots hold every grain with a known outcome; a killed run resumes and gives the
+same flows as an unbroken one; bad input gives exit 2 with completed flows kept.
+"""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+pytest.importorskip("lammps")
+
+from hopperflow.cli import main  # noqa: E402
+from hopperflow.dem import DEMConfig, LammpsError, run_dem  # noqa: E402
+from hopperflow.dem.run import mass_series_from_truth  # noqa: E402
+
+N_GRAINS = 200
+
+
+def small_config() -> DEMConfig:
+    return DEMConfig().replace(
+        grains={"n_grains": N_GRAINS},
+        cell={"width": 12.0, "height": 30.0, "outlet_width": 2.2},
+        protocol={"settle_time": 0.4, "complete_after": 1.0, "min_stop": 0.2, "snapshot_lag": 0.05,
+                  "start_timeout": 0.5, "max_pulses": 3, "max_flow_time": 8.0},
+        output={"track_half_width": 5.0, "track_above": 6.0},
+    )
+
+
+@pytest.fixture(scope="module")
+def run2(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dem") / "run"
+    res = run_dem(small_config(), n_flows=2, seed=11, out=out)
+    return res
+
+
+def test_run_writes_documented_files(run2):
+    out = run2.out
+    assert run2.n_flows == 2 and run2.resumed_from == 0
+    tracks = pd.read_parquet(out / "tracks.parquet")
+    truth = pd.read_parquet(out / "truth.parquet")
+    snaps = pd.read_parquet(out / "snapshots.parquet")
+    meta = json.loads((out / "meta.json").read_text())
+    assert list(tracks.columns) == ["flow_id", "frame", "particle", "x", "y", "diameter"]
+    assert list(truth.columns) == ["flow_id", "particle", "frame", "mass"]
+    assert list(snaps.columns)[:7] == ["event_id", "flow_id", "frame", "particle", "x", "y", "diameter"]
+    assert {"outcome", "duration"} <= set(snaps.columns)
+    for key in ("outlet_center", "outlet_width", "fps", "y_up", "seed", "lammps_version", "config"):
+        assert key in meta
+    assert meta["fps"] == 130.0 and meta["y_up"] is True
+    assert meta["outlet_width"] == pytest.approx(2.2 * 8.6)
+    assert meta["outlet_center"] == pytest.approx([12.0 * 8.6 / 2, 0.0])
+    assert meta["lammps_version"]
+    assert not tracks.duplicated(["flow_id", "frame", "particle"]).any()
+    assert set(np.round(tracks["diameter"].unique(), 6)) <= {6.0, 7.4, 8.6}
+    assert sorted(truth["flow_id"].unique()) == [0, 1]
+    # masses by area, in m_L
+    assert set(np.round(truth["mass"].unique(), 9)) <= {round((d / 8.6) ** 2, 9) for d in (6.0, 7.4, 8.6)}
+
+
+def test_truth_agrees_with_tracks(run2):
+    """A grain's exit frame is the first frame its tracked centre is below the outlet line."""
+    tracks = pd.read_parquet(run2.out / "tracks.parquet")
+    truth = pd.read_parquet(run2.out / "truth.parquet")
+    below = tracks[tracks["y"] < 0].groupby(["flow_id", "particle"])["frame"].min()
+    t = truth.set_index(["flow_id", "particle"])["frame"]
+    assert t.index.is_unique
+    assert set(below.index) == set(t.index)
+    assert (below.loc[t.index].to_numpy() == t.to_numpy()).all()
+
+
+def test_recirculation_conserves_grains(run2):
+    tracks = pd.read_parquet(run2.out / "tracks.parquet")
+    truth = pd.read_parquet(run2.out / "truth.parquet")
+    snaps = pd.read_parquet(run2.out / "snapshots.parquet")
+    state = json.loads((run2.out / ".state" / "state.json").read_text())["hopper"]
+    # every exit gave the grain a new id when it was put back: ids issued = grains + exits
+    assert state["next_track_id"] == N_GRAINS + len(truth)
+    assert len(state["track_id"]) == N_GRAINS
+    assert len(set(state["track_id"])) == N_GRAINS
+    # every snapshot holds every grain once
+    per_event = snaps.groupby("event_id")["particle"].agg(["size", "nunique"])
+    assert len(per_event) >= 2
+    assert (per_event["size"] == N_GRAINS).all() and (per_event["nunique"] == N_GRAINS).all()
+    # a grain leaves the tracked window only below the outlet (exits) or at its top/sides
+    assert tracks["particle"].nunique() <= N_GRAINS + len(truth)
+
+
+def test_snapshots_outcomes_and_no_overlap_at_rest(run2):
+    snaps = pd.read_parquet(run2.out / "snapshots.parquet")
+    flows = pd.read_parquet(run2.out / "flows.parquet")
+    ev = snaps.groupby("event_id").agg(outcome=("outcome", "first"), duration=("duration", "first"),
+                                      flow=("flow_id", "first"))
+    assert set(ev["outcome"]) <= {"pause", "clog"}
+    assert (ev["duration"][ev["outcome"] == "pause"] > 0).all()
+    assert ev["duration"][ev["outcome"] == "clog"].isna().all()
+    # one clog per flow that ended clogged, and the pause counts agree
+    clogged = flows[flows["status"] == "clog"]
+    assert (ev[ev["outcome"] == "clog"].groupby("flow").size().reindex(clogged["flow_id"], fill_value=0) == 1).all()
+    npause = ev[ev["outcome"] == "pause"].groupby("flow").size().reindex(flows["flow_id"], fill_value=0)
+    assert (npause.to_numpy() == flows["n_pauses"].to_numpy()).all()
+    # grains above the outlet line at a clog barely overlap (< 2% of the smaller diameter)
+    from scipy.spatial import cKDTree
+
+    for eid, g in snaps[snaps["outcome"] == "clog"].groupby("event_id"):
+        g = g[g["y"] > 0]
+        xy = g[["x", "y"]].to_numpy()
+        r = g["diameter"].to_numpy() / 2
+        pairs = cKDTree(xy).query_pairs(8.6, output_type="ndarray")
+        dist = np.linalg.norm(xy[pairs[:, 0]] - xy[pairs[:, 1]], axis=1)
+        overlap = (r[pairs[:, 0]] + r[pairs[:, 1]] - dist) / (2 * np.minimum(r[pairs[:, 0]], r[pairs[:, 1]]))
+        assert overlap.max() < 0.02
+
+
+def test_mass_series_matches_truth(run2):
+    truth = pd.read_parquet(run2.out / "truth.parquet")
+    flows = pd.read_parquet(run2.out / "flows.parquet")
+    m = mass_series_from_truth(truth, flows)
+    last = m.groupby("flow_id")["mass"].last()
+    assert np.allclose(last.to_numpy(), flows["mass"].to_numpy())
+    assert (m.groupby("flow_id")["mass"].diff().dropna() >= 0).all()
+
+
+def test_resume_gives_the_same_flows(run2, tmp_path):
+    out = tmp_path / "run"
+    first = run_dem(small_config(), n_flows=1, seed=11, out=out)
+    assert first.n_flows == 1
+    second = run_dem(small_config(), n_flows=2, seed=11, out=out)
+    assert second.resumed_from == 1 and second.n_flows == 2
+    a = pd.read_parquet(out / "truth.parquet")
+    b = pd.read_parquet(run2.out / "truth.parquet")
+    pd.testing.assert_frame_equal(a, b)
+    # asking again for what is there does nothing
+    third = run_dem(small_config(), n_flows=2, seed=11, out=out)
+    assert third.resumed_from == 2 and third.n_flows == 2
+    # another seed in the same folder is refused
+    from hopperflow.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="another configuration or seed"):
+        run_dem(small_config(), n_flows=3, seed=12, out=out)
+
+
+@pytest.mark.slow
+def test_killed_run_resumes(tmp_path):
+    out = tmp_path / "killed"
+    code = (
+        "import sys; sys.path.insert(0, %r)\n"
+        "from test_dem_run import small_config\n"
+        "from hopperflow.dem import run_dem\n"
+        "run_dem(small_config(), n_flows=3, seed=5, out=%r)\n" % (os.path.dirname(__file__), str(out))
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True)
+    try:
+        deadline = time.time() + 120
+        while not (out / "flows.parquet").exists() and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+        assert proc.poll() is None, "the run ended before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    kept = pd.read_parquet(out / "flows.parquet")
+    assert len(kept) >= 1
+    res = run_dem(small_config(), n_flows=len(kept) + 1, seed=5, out=out)
+    assert res.resumed_from >= len(kept) and res.n_flows == len(kept) + 1
+    flows = pd.read_parquet(out / "flows.parquet")
+    assert flows["flow_id"].tolist() == list(range(len(kept) + 1))
+
+
+def _write_small_toml(path, **extra):
+    cfg = small_config()
+    if extra:
+        cfg = cfg.replace(**extra)
+    path.write_text(cfg.to_toml())
+
+
+def test_cli_bad_input_exit_2(tmp_path, capsys):
+    cfgp = tmp_path / "small.toml"
+    _write_small_toml(cfgp)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[contact]\nfrictoin = 0.3\n")
+    base = ["dem", "run", "--flows", "1", "--seed", "1", "--quiet"]
+    assert main(base + ["--config", str(bad), "--out", str(tmp_path / "a")]) == 2
+    assert "contact.frictoin" in capsys.readouterr().err
+    assert main(base + ["--config", str(cfgp), "--outlet-width", "40", "--out", str(tmp_path / "b")]) == 2
+    assert "wider than the cell" in capsys.readouterr().err
+    assert main(base + ["--config", str(cfgp), "--grains", "100000", "--out", str(tmp_path / "c")]) == 2
+    assert "do not fit" in capsys.readouterr().err
+
+
+def test_lammps_error_keeps_completed_flows(run2, tmp_path, monkeypatch, capsys):
+    import shutil
+
+    from hopperflow.dem import hopper as hopper_mod
+
+    out = tmp_path / "copy"
+    shutil.copytree(run2.out, out)
+    cfgp = tmp_path / "small.toml"
+    _write_small_toml(cfgp)
+    original = hopper_mod.VirtualHopper.run_flow
+
+    def broken(self, flow_id, **kw):
+        self.cmd("fix broken all no/such/style")
+        return original(self, flow_id, **kw)
+
+    monkeypatch.setattr(hopper_mod.VirtualHopper, "run_flow", broken)
+    rc = main(["dem", "run", "--config", str(cfgp), "--flows", "3", "--seed", "11", "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "LAMMPS" in err and "no/such/style" in err
+    assert len(pd.read_parquet(out / "flows.parquet")) == 2
+    with pytest.raises(LammpsError):
+        run_dem(small_config(), n_flows=3, seed=11, out=out)
