@@ -1,0 +1,115 @@
+"""``hopperflow arches`` and ``hopperflow predict-clog`` end to end, and the Fig. 4 plots."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from matplotlib.figure import Figure
+
+from hopperflow.arches import Outlet, find_arches, synthetic_snapshots
+from hopperflow.cli import main
+from hopperflow.plots.fig4 import fig4, plot_feature_panels
+from hopperflow.arches.compare import compare_features
+
+D = 3.86 * 8.6
+
+
+@pytest.fixture(scope="module")
+def snapfile(tmp_path_factory):
+    d = tmp_path_factory.mktemp("arches")
+    snaps, truth = synthetic_snapshots(120, seed=21, outlet_center=(640.0, 480.0))
+    snaps.to_csv(d / "snaps.csv", index=False)
+    return d, truth
+
+
+def test_arches_command(snapfile, capsys):
+    d, truth = snapfile
+    out = d / "arches.parquet"
+    rc = main(["arches", str(d / "snaps.csv"), "--outlet-center", "640", "480", "--outlet-width", str(D),
+               "--out", str(out), "--plots", str(d / "plots"), "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["events"] == 120 and summary["status"] == {"ok": 120}
+    assert summary["pause_vs_clog"]["width"]["difference"] < 0
+    t = pd.read_parquet(out)
+    for c in ("event_id", "n_grains", "width", "height", "angle_min", "angle_std", "arch_particles", "status"):
+        assert c in t.columns
+    assert [list(p) for p in t["arch_particles"]] == [list(p) for p in truth["arch_particles"]]
+    assert {p.name for p in (d / "plots").iterdir()} == {"fig4b.png", "fig4c.png", "fig4d.png"}
+
+
+def test_arches_command_y_up_and_meta(snapfile, tmp_path, capsys):
+    d, _ = snapfile
+    snaps = pd.read_csv(d / "snaps.csv")
+    snaps["y"] = 960.0 - snaps["y"]  # y up about the same outlet at y = 480
+    snaps.to_parquet(tmp_path / "up.parquet")
+    (tmp_path / "meta.json").write_text(json.dumps({"outlet_center": [640.0, 480.0], "outlet_width": D,
+                                                    "fps": 130, "y_up": True}))
+    rc = main(["arches", str(tmp_path / "up.parquet"), "--meta", str(tmp_path / "meta.json"),
+               "--out", str(tmp_path / "a.csv")])
+    assert rc == 0
+    assert "status ok" in capsys.readouterr().out
+    ref = pd.read_parquet(d / "arches.parquet") if (d / "arches.parquet").exists() else None
+    back = pd.read_csv(tmp_path / "a.csv")
+    assert (back["status"] == "ok").all()
+    if ref is not None:
+        np.testing.assert_allclose(back["width"], ref["width"])
+
+
+def test_arches_command_bad_input(snapfile, tmp_path, capsys):
+    d, _ = snapfile
+    rc = main(["arches", str(d / "snaps.csv"), "--outlet-center", "640", "480", "--outlet-width", "5000",
+               "--out", str(tmp_path / "x.parquet")])
+    assert rc == 2 and "outside the field" in capsys.readouterr().err
+    rc = main(["arches", str(tmp_path / "none.csv"), "--outlet-center", "0", "0", "--outlet-width", "3",
+               "--out", str(tmp_path / "x.parquet")])
+    assert rc == 2 and "no such file" in capsys.readouterr().err
+    rc = main(["arches", str(d / "snaps.csv"), "--out", str(tmp_path / "x.parquet")])
+    assert rc == 2 and "--outlet-center" in capsys.readouterr().err
+    assert not (tmp_path / "x.parquet").exists()
+
+
+def test_predict_clog_command(snapfile, tmp_path, capsys):
+    d, _ = snapfile
+    arches = d / "arches.parquet"
+    if not arches.exists():
+        main(["arches", str(d / "snaps.csv"), "--outlet-center", "640", "480", "--outlet-width", str(D),
+              "--out", str(arches)])
+        capsys.readouterr()
+    rc = main(["predict-clog", str(arches), "--bootstrap", "200", "--json", "--out", str(tmp_path / "cv.parquet")])
+    assert rc == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["mode"] == "cross-validate" and set(s["models"]) == {"logistic", "svm"}
+    lo, hi = s["models"]["logistic"]["auc_ci"]
+    assert lo < s["models"]["logistic"]["auc"] < hi and lo > 0.6
+    cv = pd.read_parquet(tmp_path / "cv.parquet")
+    assert cv["p_clog"].between(0, 1).all() and len(cv) == 120
+    # early warning: fit on these stops, predict new ones
+    new, _ = synthetic_snapshots(40, seed=22, outlet_center=(640.0, 480.0))
+    new_arches = find_arches(new, Outlet(center=(640.0, 480.0), width=D))
+    new_arches.to_parquet(tmp_path / "new.parquet")
+    rc = main(["predict-clog", str(tmp_path / "new.parquet"), "--train", str(arches), "--out", str(tmp_path / "p.csv")])
+    assert rc == 0
+    p = pd.read_csv(tmp_path / "p.csv")
+    assert len(p) == 40 and p["p_clog"].between(0, 1).all()
+    rc = main(["predict-clog", str(d / "snaps.csv")])
+    assert rc == 2 and "run `hopperflow arches`" in capsys.readouterr().err
+
+
+def test_fig4_returns_figures():
+    snaps, _ = synthetic_snapshots(40, seed=8)
+    table = find_arches(snaps, Outlet(center=(0.0, 0.0), width=D))
+    figs = fig4(table, pause_bins=3, unit="mm")
+    assert all(isinstance(f, Figure) for f in figs.values())
+    assert len(figs["fig4c"].axes) == 2 and len(figs["fig4d"].axes) == 2
+    ax = figs["fig4d"].axes[0]
+    assert ax.get_ylabel() == "width $w$ (mm)"
+    # the clog population line sits at the clog mean width
+    comp = compare_features(table, features=["width"], pause_bins=3)
+    clog_mean = comp[(comp["group"] == "clog")]["mean"].iloc[0]
+    ys = [line.get_ydata()[0] for line in ax.get_lines() if line.get_label().startswith("clogs")]
+    assert ys == [pytest.approx(clog_mean)]
+    single = plot_feature_panels(comp, ["width"])
+    assert len(single.axes) == 1
