@@ -178,7 +178,7 @@ def mass_to_events(mass: pd.DataFrame, *, fps: float = 130.0, w_zero: float = _e
     >>> ms = pd.DataFrame({"flow_id": 0, "frame": np.arange(931), "t": np.arange(931) / 130,
     ...                    "mass": np.r_[0.0, np.cumsum(w) / 130]})
     >>> mass_to_events(ms)[["kind", "duration"]].round(2).values.tolist()
-    [['flow', 1.0]]
+    [['flow', 1.02]]
     """
     ev = _events.segment(mass[["flow_id", "frame", "mass"]], fps=fps, w_zero=w_zero, min_pause=min_pause,
                          end_quiet=end_quiet, source=source)

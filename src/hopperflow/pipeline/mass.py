@@ -111,7 +111,7 @@ def lens_area(a, r, d):
     >>> float(lens_area(1.0, 2.0, 3.0))
     0.0
     >>> round(float(lens_area(1.0, 1.0, 1.0)), 6)   # 2 pi/3 - sqrt(3)/2
-    1.228370
+    1.22837
     """
     a_, r_, d_ = np.broadcast_arrays(np.asarray(a, float), np.asarray(r, float), np.asarray(d, float))
     if (a_ <= 0).any() or (r_ <= 0).any() or (d_ < 0).any():

@@ -58,7 +58,7 @@ class TrackMetadata:
     Examples
     --------
     >>> meta = TrackMetadata(outlet_center=(320.0, 400.0), outlet_width=66.4, pixel_scale=0.5)
-    >>> round(meta.boundary_radius, 3), meta.masses[-1]
+    >>> round(meta.boundary_radius, 3), meta.class_masses[-1]
     (33.2, 1.0)
     >>> [round(r, 2) for r in meta.grain_radii]   # track units
     [6.0, 7.4, 8.6]

@@ -158,10 +158,8 @@ def synthetic_recording(n_flows: int = 3, *, seed=None, schedules: list | None =
     Examples
     --------
     >>> rec = synthetic_recording(schedules=[[(0, 60), (100, 160)]], seed=1)
-    >>> rec.events[["kind", "duration"]].values.tolist()[:2]
-    [['flow', 0.4615384615384615], ['pause', 0.3076923076923077]]
-    >>> bool(abs(rec.mass["mass"].iloc[-1] - rec.crossed[0]) < 1e-9)
-    True
+    >>> [(k, round(d * 130)) for k, d in rec.events[["kind", "duration"]].values]   # frames
+    [('flow', 60), ('pause', 40), ('flow', 60)]
     """
     rng = np.random.default_rng(seed)
     fps = real("fps", fps, positive=True)

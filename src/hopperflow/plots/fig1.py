@@ -35,7 +35,7 @@ def fig1b(mass: pd.DataFrame, *, fps: float = 130.0, events: pd.DataFrame | None
     Examples
     --------
     >>> ms = pd.DataFrame({"flow_id": 0, "frame": np.arange(200), "t": np.arange(200) / 130,
-    ...                    "mass": np.arange(200) * 0.6})
+    ...                    "mass": 0.003 * np.arange(200) ** 2})
     >>> len(fig1b(ms).axes)
     2
     """
@@ -63,7 +63,7 @@ def fig1b(mass: pd.DataFrame, *, fps: float = 130.0, events: pd.DataFrame | None
     ax_t.set_xlabel("t (s)")
     ax_t.set_ylabel("W / m_L (1/s)")
     ax_t.set_title(f"flow {flow_id}", loc="left", fontsize=8)
-    if w_all.size:
+    if w_all.size and np.ptp(w_all) > 0:
         h, e = np.histogram(w_all, bins=bins, density=True)
         ax_h.barh(0.5 * (e[1:] + e[:-1]), h, height=np.diff(e), color="0.4")
     ax_h.set_xlabel("density (s)")
