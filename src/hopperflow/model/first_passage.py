@@ -212,10 +212,10 @@ def first_passage(params: LangevinParams, *, n: int = 2000, x_stop=None, x_resta
     u_R = zero.solve(H_Z[:, 0] + H_Z[:, 1])  # E[T 1{restart}]
 
     def frow(states):  # rows of the flow-phase solution at given unknowns
-        return flow.pos[np.asarray(states)]
+        return flow.pos[np.asarray(states, dtype=np.int64)]
 
     def zrow(states):
-        return zero.pos[np.asarray(states)]
+        return zero.pos[np.asarray(states, dtype=np.int64)]
 
     s0, s1 = restart_states
     init = [(s0, 1.0 - q1), (s1, q1)]

@@ -1,0 +1,336 @@
+"""Calibration of the Langevin parameters to measured event statistics (p, tau_F, tau_P, m_F).
+
+Unknowns: x0, tau0, eps and the split q = r1/(r0 + r1), with delta_tilde given (e.g. from the
+outlet-size law of :mod:`hopperflow.fit.outlet`) and the switching speed s = r0 + r1 fixed by the
+paper's fast-switching assumption, ``s tau_F = switching`` (default 10).  Four measured numbers
+then determine four unknowns; a measured flow-rate histogram (optional) adds the shape of the
+quasi-stationary distribution and frees s (and delta_tilde when it is not given).
+
+The map from parameters to predictions is the first-passage solution
+(:func:`hopperflow.model.first_passage.first_passage`); the fit is a least-squares problem on
+relative residuals (``scipy.optimize.least_squares``, trust-region reflective) in log/logit
+variables.  Uncertainties: the Gauss-Newton covariance (J^T W J)^-1 with W from the measurement
+errors, plus the propagated uncertainty of delta_tilde when it is fixed.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy import optimize
+
+from .._validate import real
+from ..errors import ConvergenceError, ParameterError
+from ..model.first_passage import RESTART_FRACTION, first_passage
+from ..model.fokker_planck import quasi_stationary
+from ..model.params import LangevinParams
+
+__all__ = ["CalibrationResult", "calibrate", "count_errors", "TARGET_KEYS"]
+
+TARGET_KEYS = ("p", "tau_f", "tau_p", "m_f")
+_PARAM_KEYS = ("x0", "tau0", "delta", "eps", "r0", "r1")
+
+
+def count_errors(p: float, tau_f: float, tau_p: float, m_f: float, n_trajectories: int) -> dict:
+    """Standard errors of (p, tau_F, tau_P, m_F) measured on ``n_trajectories`` flows-until-clog,
+    assuming geometric pause counts and exponential flow, pause and mass distributions (the
+    four-state model): N_flows = n/p flows, N_pauses = N_flows - n.
+
+    Examples
+    --------
+    >>> e = count_errors(0.595, 0.77, 1.26, 69.4, 35000)
+    >>> round(e["p"], 4), round(e["tau_f"], 4)
+    (0.0016, 0.0032)
+    """
+    n = real("n_trajectories", n_trajectories, positive=True)
+    n_flows = n / p
+    n_pauses = max(n_flows - n, 1.0)
+    return {
+        "p": p * math.sqrt((1.0 - p) / n_flows),
+        "tau_f": tau_f / math.sqrt(n_flows),
+        "tau_p": tau_p / math.sqrt(n_pauses),
+        "m_f": m_f / math.sqrt(n_flows),
+    }
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """Calibrated Langevin parameters with uncertainties.
+
+    Attributes
+    ----------
+    params : LangevinParams
+        The calibrated parameters.
+    std : dict
+        One-sigma uncertainties of x0, tau0, delta, eps, r0, r1 (their units).
+    predicted : dict
+        p, tau_f, tau_p, m_f of the calibrated model (first passage on the fine grid).
+    targets, errors : dict
+        The measured values and their standard errors.
+    delta_tilde : float
+        The dimensionless noise used (fitted if a histogram freed it).
+    x_stop, x_restart : float
+        The event thresholds of the calibrated model, m_L/s.
+    switching : float
+        (r0 + r1) tau_F used (fixed, or fitted with a histogram).
+    cov : ndarray
+        Covariance of the fitted variables (log x0, log tau0, log eps, logit q, [log s], [log delta_tilde]).
+    """
+
+    params: LangevinParams
+    std: dict
+    predicted: dict
+    targets: dict
+    errors: dict
+    delta_tilde: float
+    x_stop: float
+    x_restart: float
+    switching: float
+    cov: np.ndarray = field(repr=False)
+    nfev: int = 0
+    cost: float = 0.0
+
+    def relative_deviation(self) -> dict:
+        """(predicted - target)/target for each measured statistic."""
+        return {k: self.predicted[k] / self.targets[k] - 1.0 for k in self.targets}
+
+    def to_toml(self, path) -> Path:
+        """Write the parameters to PARAMS.toml atomically, provenance as comments (readable by
+        :meth:`LangevinParams.from_toml` and ``--params``)."""
+        from ..io._atomic import atomic_path
+
+        d = self.params.to_dict()
+        lines = ["# hopperflow Langevin parameters, calibrated by `hopperflow calibrate`",
+                 "# units: m_L/s, s, (m_L/s)^2/s, 1/s",
+                 f"# targets: " + ", ".join(f"{k} = {v:.6g} +- {self.errors[k]:.3g}" for k, v in self.targets.items()),
+                 f"# predicted: " + ", ".join(f"{k} = {v:.6g}" for k, v in self.predicted.items()),
+                 f"# delta_tilde = {self.delta_tilde:.6g}; thresholds x_stop = {self.x_stop:.6g}, x_restart = {self.x_restart:.6g} m_L/s; "
+                 f"(r0 + r1) tau_F = {self.switching:.4g}",
+                 "# one-sigma: " + ", ".join(f"{k} +- {v:.3g}" for k, v in self.std.items())]
+        for k in ("x0", "tau0", "delta", "eps", "r0", "r1", "r10"):
+            lines.append(f"{k} = {d[k]!r}")
+        lines += ["", "[psi]", f'family = "{d["psi"]["family"]}"']
+        for k, v in d["psi"].items():
+            if k != "family":
+                lines.append(f"{k} = {float(v)!r}")
+        path = Path(path)
+        with atomic_path(path) as tmp:
+            tmp.write_text("\n".join(lines) + "\n")
+        return path
+
+
+def _check_histogram(histogram):
+    if histogram is None:
+        return None
+    try:
+        edges, counts = histogram
+    except (TypeError, ValueError):
+        raise ParameterError("argument 'histogram' must be a pair (edges, counts)") from None
+    edges = np.asarray(edges, float)
+    counts = np.asarray(counts, float)
+    if edges.ndim != 1 or counts.ndim != 1 or edges.size != counts.size + 1:
+        raise ParameterError("argument 'histogram': edges must have one more entry than counts")
+    if not np.all(np.isfinite(edges)) or np.any(np.diff(edges) <= 0):
+        raise ParameterError("argument 'histogram': edges must be finite and strictly increasing")
+    if not np.all(np.isfinite(counts)) or np.any(counts < 0):
+        raise ParameterError("argument 'histogram': counts must be finite and >= 0")
+    if counts.sum() <= 0:
+        raise ParameterError("argument 'histogram' is empty (all counts are 0): nothing to normalise")
+    return edges, counts
+
+
+def _deviance_residuals(counts: np.ndarray, mu: np.ndarray) -> np.ndarray:
+    """Signed Poisson deviance residuals (their squares sum to the deviance)."""
+    mu = np.maximum(mu, 1e-300)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        term = np.where(counts > 0, counts * np.log(counts / mu), 0.0) - (counts - mu)
+    return np.sign(counts - mu) * np.sqrt(2.0 * np.maximum(term, 0.0))
+
+
+def calibrate(p: float, tau_f: float, tau_p: float, m_f: float, *, delta_tilde=None, errors=None,
+              delta_tilde_error: float = 0.0, switching=10.0, histogram=None, x_stop=None, x_restart=None,
+              r10: float = 0.0, psi="constant", psi_params=None, n: int = 1000, n_final: int = 4000,
+              guess: LangevinParams | None = None) -> CalibrationResult:
+    """Find Langevin parameters whose first-passage statistics reproduce measured (p, tau_F, tau_P, m_F).
+
+    Parameters
+    ----------
+    p : float
+        Clog probability of a zero-flow interval, in (0, 1).
+    tau_f, tau_p : float
+        Mean flow and pause durations, s.
+    m_f : float
+        Mean mass per flow, m_L.
+    delta_tilde : float, optional
+        The dimensionless noise delta tau0 / x0^2 (e.g. 1/(0.89 (D/d_L)^2)); required unless a
+        histogram is given.
+    errors : dict, optional
+        Standard errors of the four statistics (same units); default 1% of each value.
+    delta_tilde_error : float
+        Standard error of delta_tilde, propagated into the parameter uncertainties.
+    switching : float or None
+        (r0 + r1) tau_F, the hidden mode's switching speed in units of the flow duration (default 10,
+        "fast switching"); None to fit it (needs a histogram).
+    histogram : (edges, counts), optional
+        A measured flow-rate histogram (edges in m_L/s), fitted by the quasi-stationary density.
+    x_stop, x_restart : float, optional
+        Event thresholds, m_L/s; default 0 and ``RESTART_FRACTION * x0`` (moving with x0).
+    r10 : float
+        Fixed flow-independent return rate, 1/s (default 0, as in the paper).
+    psi, psi_params
+        Fixed nonlinearity Psi.
+    n, n_final : int
+        Grid nodes during the fit and for the final predictions.
+    guess : LangevinParams, optional
+        Starting point.
+
+    Returns
+    -------
+    CalibrationResult
+
+    Raises
+    ------
+    ParameterError
+        For targets outside their domains or an ill-posed problem.
+    ConvergenceError
+        When the least-squares fit does not reproduce the targets.
+
+    Examples
+    --------
+    >>> r = calibrate(0.6, 0.8, 1.2, 70.0, delta_tilde=0.08, n=400, n_final=400)
+    >>> all(abs(v) < 1e-3 for v in r.relative_deviation().values())
+    True
+    """
+    targets = {"p": real("p", p, positive=True), "tau_f": real("tau_f", tau_f, positive=True),
+               "tau_p": real("tau_p", tau_p, positive=True), "m_f": real("m_f", m_f, positive=True)}
+    if not targets["p"] < 1:
+        raise ParameterError("parameter 'p' must be < 1 to calibrate the pause statistics (p = 1: no pauses)")
+    if errors is None:
+        errors = {k: 0.01 * v for k, v in targets.items()}
+    else:
+        errors = {k: real(f"errors.{k}", errors[k], positive=True) if k in errors else 0.01 * targets[k]
+                  for k in TARGET_KEYS}
+    hist = _check_histogram(histogram)
+    fit_s = switching is None
+    if fit_s and hist is None:
+        raise ParameterError("parameter 'switching': fitting the switching speed needs a flow-rate histogram")
+    if not fit_s:
+        switching = real("switching", switching, positive=True)
+    fit_dt = delta_tilde is None
+    if fit_dt and hist is None:
+        raise ParameterError("parameter 'delta_tilde' is required without a flow-rate histogram")
+    if not fit_dt:
+        delta_tilde = real("delta_tilde", delta_tilde, positive=True)
+    delta_tilde_error = real("delta_tilde_error", delta_tilde_error, nonnegative=True)
+    r10 = real("r10", r10, nonnegative=True)
+    psi_params = dict(psi_params or {})
+    xs_fixed = None if x_stop is None else real("x_stop", x_stop, nonnegative=True)
+    xr_fixed = None if x_restart is None else real("x_restart", x_restart, positive=True)
+
+    # --- starting point
+    if guess is not None:
+        x0g, t0g, eg = guess.x0, guess.tau0, max(guess.eps, 1e-6)
+        qg = guess.r1 / (guess.r0 + guess.r1) if guess.r0 + guess.r1 > 0 else 0.9
+        sg = guess.r0 + guess.r1
+        dtg = guess.delta_tilde
+    else:
+        dtg = delta_tilde if not fit_dt else 0.08
+        x0g = 1.5 * targets["m_f"] / targets["tau_f"]
+        t0g = targets["tau_f"] / (math.pi * math.exp(min(1.0 / (6.0 * dtg), 30.0)))
+        eg = (0.1 * x0g) ** 2 / targets["tau_p"]
+        qg = min(0.5 * (1 + targets["p"]), 0.95)
+        sg = (switching if not fit_s else 10.0) / targets["tau_f"]
+    th0 = [math.log(x0g), math.log(t0g), math.log(eg), math.log(qg / (1 - qg))]
+    if fit_s:
+        th0.append(math.log(sg))
+    if fit_dt:
+        th0.append(math.log(dtg))
+    th0 = np.array(th0)
+
+    def build(th, dt_value=None):
+        x0, tau0, eps = np.exp(th[:3])
+        q = 1.0 / (1.0 + math.exp(-th[3]))
+        k = 4
+        if fit_s:
+            s = math.exp(th[k]); k += 1
+        else:
+            s = switching / targets["tau_f"]
+        dtl = math.exp(th[k]) if fit_dt else (delta_tilde if dt_value is None else dt_value)
+        return LangevinParams.from_delta_tilde(x0=x0, tau0=tau0, delta_tilde=dtl, eps=eps, r0=(1 - q) * s,
+                                               r1=q * s, r10=r10, psi=psi, psi_params=psi_params)
+
+    def thresholds(par):
+        xs = 0.0 if xs_fixed is None else xs_fixed
+        xr = RESTART_FRACTION * par.x0 if xr_fixed is None else xr_fixed
+        return xs, xr
+
+    rel_err = np.array([errors[k] / targets[k] for k in TARGET_KEYS])
+    tgt = np.array([targets[k] for k in TARGET_KEYS])
+
+    def predict(par, nn):
+        xs, xr = thresholds(par)
+        fp = first_passage(par, n=nn, x_stop=xs, x_restart=min(xr, 0.9 * par.x0))
+        return np.array([fp.p, fp.tau_f, fp.tau_p, fp.m_f])
+
+    def residuals(th, dt_value=None, nn=n):
+        try:
+            par = build(th, dt_value)
+            pred = predict(par, nn)
+        except ParameterError:
+            return np.full(4 + (0 if hist is None else hist[1].size), 1e3)
+        res = np.log(pred / tgt) / rel_err
+        if hist is None:
+            return res
+        q = quasi_stationary(par, n=nn).histogram(hist[0])
+        mu = q / max(q.sum(), 1e-300) * hist[1].sum()
+        return np.concatenate([res, _deviance_residuals(hist[1], mu)])
+
+    with np.errstate(over="ignore"):
+        sol = optimize.least_squares(residuals, th0, method="trf", diff_step=1e-5, x_scale=1.0,
+                                     xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=200)
+    if not sol.success:
+        raise ConvergenceError(f"calibration: least squares did not converge ({sol.message})")
+    par = build(sol.x)
+    pred = predict(par, n_final)
+    dev = np.abs(pred / tgt - 1.0)
+    if hist is None and np.any(dev > max(0.01, 5 * rel_err.max())):
+        worst = TARGET_KEYS[int(np.argmax(dev))]
+        raise ConvergenceError(
+            f"calibration: the model cannot reproduce the targets (worst: {worst} off by {100 * dev.max():.2g}%); "
+            "try another 'switching' or 'delta_tilde'"
+        )
+    # --- uncertainties: Gauss-Newton covariance + propagated delta_tilde error
+    J = sol.jac
+    JTJ = J.T @ J
+    try:
+        cov = np.linalg.inv(JTJ)
+    except np.linalg.LinAlgError:
+        raise ConvergenceError("calibration: the Jacobian is singular; the parameters are not identifiable") from None
+    # propagate to physical parameters by finite differences of the transform
+    def phys(th, dt_value=None):
+        pp = build(th, dt_value)
+        return np.array([getattr(pp, k) for k in _PARAM_KEYS])
+
+    T = np.empty((len(_PARAM_KEYS), sol.x.size))
+    for j in range(sol.x.size):
+        e = np.zeros(sol.x.size); e[j] = 1e-6
+        T[:, j] = (phys(sol.x + e) - phys(sol.x - e)) / 2e-6
+    pcov = T @ cov @ T.T
+    if not fit_dt and delta_tilde_error > 0:
+        # a shift of delta_tilde moves the solution (implicit function) and delta = delta_tilde x0^2/tau0
+        h = 1e-4 * delta_tilde
+        Jd = (residuals(sol.x, delta_tilde + h) - residuals(sol.x, delta_tilde - h)) / (2 * h)
+        dth = -cov @ (J.T @ Jd)
+        total = T @ dth + (phys(sol.x, delta_tilde + h) - phys(sol.x, delta_tilde - h)) / (2 * h)
+        pcov = pcov + np.outer(total, total) * delta_tilde_error**2
+        cov = cov + np.outer(dth, dth) * delta_tilde_error**2
+    std = {k: float(math.sqrt(max(pcov[i, i], 0.0))) for i, k in enumerate(_PARAM_KEYS)}
+    xs, xr = thresholds(par)
+    return CalibrationResult(
+        params=par, std=std, predicted=dict(zip(TARGET_KEYS, map(float, pred))), targets=targets, errors=errors,
+        delta_tilde=par.delta_tilde, x_stop=xs, x_restart=xr, switching=(par.r0 + par.r1) * targets["tau_f"],
+        cov=cov, nfev=int(sol.nfev), cost=float(sol.cost),
+    )
+
