@@ -14,13 +14,15 @@ Two definitions (see ``docs/arches.md`` for the full statement and the edge case
     contact met rotating counter-clockwise from the direction back to the previous grain.
 
 ``definition="mutual_stability"``
-    The criterion of Arevalo, Maza & Pugnaloni (PRE 73, 041302, 2006), adapted to a static frame:
+    The criterion of Arevalo, Maza & Pugnaloni (PRE 74, 021303, 2006), adapted to a static frame:
     each grain's two supports are, on each side of its centre, the contact (grain or wall) whose
     direction is the most downward, kept only if normal forces alone can hold the grain (the
     contact points bracket its centre horizontally and the centre lies above the line joining
-    them).  Two grains are mutually stable when each is a support of the other; an arch is a chain
-    of mutually stable grains whose end grains are supported by the left and the right support.
-    Of several spanning arches the lowest (smallest area between arch and outlet line) is taken.
+    them).  A grain that cannot be held so is removed and bears no load, and supports are chosen
+    again until no grain is removed.  Two grains are mutually stable when each is a support of
+    the other; an arch is a chain of mutually stable grains whose end grains are supported by the
+    left and the right support.  Of several spanning arches the lowest (smallest area between
+    arch and outlet line) is taken.
 
 The result is an :class:`Arch` with a ``status``: ``'ok'`` or the reason there is no arch
 (``STATUSES``); nothing is ever guessed.
