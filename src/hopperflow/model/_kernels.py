@@ -371,6 +371,8 @@ def seg_push(g, m, fps, w_zero, l_min, l_end, m_min, o_start, o_len, o_mass):
     j = int(g[G_J])
     g[G_RING + j % 5] = m
     g[G_J] = j + 1
+    if j == 0:
+        g[G_MFS] = m  # the first flow segment starts at frame 0
     if j < 4:
         return False
     k = j - 2
@@ -537,11 +539,21 @@ def _trajectory(gid, key0, key1, P, S, table, o_start, o_len, o_mass, f_mass, f_
                 steps += 1
                 pos += u
                 mass += 0.5 * (x + xn) * hs
-                hazard += 0.5 * (rate(x, y, P) + rate(xn, y, P)) * hs
-                if hazard >= clock:
+                # integrated hazard of the current mode over the step (trapezoid) against the
+                # Exp(1) clock; after a switch the rest of the step runs in the other mode, so
+                # several switches per step are possible when rate * dt is not small
+                rem = 1.0
+                while True:
+                    hz = 0.5 * (rate(x, y, P) + rate(xn, y, P)) * hs * rem
+                    if hazard + hz < clock:
+                        hazard += hz
+                        break
+                    rem *= 1.0 - (clock - hazard) / hz
                     y = 1 - y
                     hazard = 0.0
                     clock = rng_exponential(s)
+                    if rem <= 0.0:
+                        break
                 x = xn
                 if y == 0 and x <= 0.0:
                     # the clog x = y = 0: absorbing (no noise, no switching, no return)
