@@ -317,3 +317,26 @@ def test_fast_finder_agrees_with_all_pairs_on_synthetic_frames(definition):
         assert fast.particles.tolist() == slow.particles.tolist()
         if definition == "contact":
             assert fast.particles.tolist() == list(true_ids)
+
+
+def test_rounded_corner():
+    """End grains lean on corners rounded with radius 0.1 (a floor of small disks): they touch the
+    rounded surface; with sharp corners the same positions overlap the corner points by 8 %."""
+    rc, r = 0.1, 0.5
+    c45 = math.cos(math.radians(45))
+    p0 = np.array([-rc, -rc]) + (r + rc) * c45  # relative to the left corner, on the rounded surface
+    h = p0[0] + 0.8  # the two end grains 1.6 apart, the top grain 0.6 above them (bonds at 36.9 deg)
+    p0 = p0 + np.array([-h, 0.0])
+    p2 = p0 * np.array([-1.0, 1.0])
+    p1 = np.array([0.0, p0[1] + 0.6])
+    pts = np.vstack([p0, p1, p2])
+    o = Outlet(center=(0.0, 0.0), width=2 * h, y_up=True, corner_radius=rc)
+    for definition in ("contact", "mutual_stability"):
+        arch = find_arch(pts[:, 0], pts[:, 1], np.ones(3), o, definition=definition)
+        assert arch.particles.tolist() == [0, 1, 2], definition
+        assert arch.supports == ("corner", "corner")
+    sharp = Outlet(center=(0.0, 0.0), width=2 * h, y_up=True)
+    assert math.hypot(*(p0 - np.array([-h, 0.0]))) == pytest.approx(0.4586, abs=1e-4)
+    assert find_arch(pts[:, 0], pts[:, 1], np.ones(3), sharp, overlap_tol=0.05).status == "overlap"
+    with pytest.raises(ParameterError, match="corner_radius"):
+        Outlet(center=(0.0, 0.0), width=1.0, corner_radius=-1)

@@ -98,3 +98,12 @@ def test_file_errors(tmp_path):
     table().to_hdf(tmp_path / "k.h5", key="a")
     with pytest.raises(DataFileError, match="no node 'b'"):
         read_snapshots(tmp_path / "k.h5", key="b")
+
+
+def test_duration_is_an_alias_of_pause_duration():
+    t = table().rename(columns={"pause_duration": "duration"})
+    df = validate_snapshots(t)
+    assert "duration" not in df.columns
+    assert df["pause_duration"].tolist()[2:] == [0.5, 0.5]
+    with pytest.raises(SchemaError, match="column 'duration' must be a finite number"):
+        validate_snapshots(t.assign(duration=[0.5, 0.5, -2.0, -2.0]))

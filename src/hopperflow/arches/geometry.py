@@ -38,6 +38,12 @@ class Outlet:
         Degrees, in [0, 90): inclination of the two supports above the horizontal.  0 (default) is
         a flat floor through the outlet line; a wedge hopper of half-angle beta has
         ``wall_angle = 90 - beta``.
+    corner_radius : float
+        Length unit, >= 0: the outlet corners are rounded with this radius, as in a floor built of
+        disks of radius ``corner_radius`` whose innermost disk's edge is at the outlet edge (the
+        virtual hopper's floor).  The support surface is then the set of points at this distance
+        from the half-line that starts at ``corner + corner_radius (e - n)`` (e along the support,
+        away from the outlet; n its inward normal).  0 (default): sharp corners.
 
     Examples
     --------
@@ -50,6 +56,7 @@ class Outlet:
     width: float
     y_up: bool = False
     wall_angle: float = 0.0
+    corner_radius: float = 0.0
 
     def __post_init__(self) -> None:
         try:
@@ -63,6 +70,7 @@ class Outlet:
         if not 0.0 <= angle < 90.0:
             raise ParameterError(f"parameter 'wall_angle' must be in [0, 90) degrees, got {angle!r}")
         object.__setattr__(self, "wall_angle", angle)
+        object.__setattr__(self, "corner_radius", real("corner_radius", self.corner_radius, nonnegative=True))
 
     @property
     def half_width(self) -> float:
@@ -85,11 +93,14 @@ class Outlet:
 
     # -- supports ---------------------------------------------------------------------------
     def _wall(self, side: int):
-        """Corner and unit direction (along the wall, away from the outlet) of one support."""
+        """Start point and unit direction (along the wall, away from the outlet) of one support's core
+        half-line: the support surface lies at ``corner_radius`` from it."""
         a = math.radians(self.wall_angle)
-        corner = (side * self.half_width, 0.0)
-        direction = (side * math.cos(a), math.sin(a))
-        return corner, direction
+        eu, ev = side * math.cos(a), math.sin(a)
+        nu, nv = -side * math.sin(a), math.cos(a)  # inward normal
+        rc = self.corner_radius
+        corner = (side * self.half_width + rc * (eu - nu), rc * (ev - nv))
+        return corner, (eu, ev)
 
     def support_distance(self, u, v, side: int):
         """Distance from points to one support, the foot point and the position along it.
@@ -107,7 +118,9 @@ class Outlet:
             Distance to the support (a half-line from the corner), the nearest point on it, and
             ``t`` the signed position of the point's projection along the support measured from
             the corner (t <= 0: the nearest support point is the corner itself).  A smaller ``t``
-            is nearer the outlet: it orders grains resting on one side from the inside out.
+            is nearer the outlet: it orders grains resting on one side from the inside out.  With
+            rounded corners, distance and foot point refer to the rounded surface and ``t`` to the
+            core half-line.
         """
         (cu, cv), (eu, ev) = self._wall(side)
         du = np.asarray(u, float) - cu
@@ -117,13 +130,21 @@ class Outlet:
         fu = cu + tp * eu
         fv = cv + tp * ev
         dist = np.hypot(np.asarray(u, float) - fu, np.asarray(v, float) - fv)
+        rc = self.corner_radius
+        if rc > 0:  # the surface point: from the core point towards the grain, rc out
+            with np.errstate(invalid="ignore", divide="ignore"):
+                k = np.where(dist > 0, rc / dist, 0.0)
+            fu = fu + k * (np.asarray(u, float) - fu)
+            fv = fv + k * (np.asarray(v, float) - fv)
+            dist = dist - rc
         return dist, fu, fv, t
 
     def inside(self, u, v):
-        """True where a point lies in the hopper: above the outlet line and the walls."""
+        """True where a point lies in the hopper: above the outlet line (above ``-corner_radius``
+        with rounded corners) and inside the walls."""
         u = np.asarray(u, float)
         v = np.asarray(v, float)
-        ok = v > 0
+        ok = v > -self.corner_radius
         if self.wall_angle > 0:
             a = math.radians(self.wall_angle)
             for side in (-1, 1):

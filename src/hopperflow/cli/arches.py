@@ -11,7 +11,17 @@ from ..errors import DataFileError, ParameterError
 from ._common import echo_json, echo_table
 
 
-def _outlet_from(meta_path, center, width, y_up, wall_angle):
+def _meta_corner_radius(meta: dict):
+    """Corner radius (mm) of a virtual-hopper run: half its floor disks' diameter, if recorded."""
+    try:
+        cell = meta["config"]["cell"]
+        d_l = max(meta["diameters_mm"])
+        return 0.5 * float(cell["wall_disk_diameter"]) * float(d_l)
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def _outlet_from(meta_path, center, width, y_up, wall_angle, corner_radius=None):
     from ..arches.geometry import Outlet
 
     meta = {}
@@ -31,7 +41,9 @@ def _outlet_from(meta_path, center, width, y_up, wall_angle):
                              "outlet_center and outlet_width)")
     if not y_up and meta.get("y_up") is True:
         y_up = True
-    return Outlet(center=tuple(center), width=width, y_up=y_up, wall_angle=wall_angle)
+    if corner_radius is None:
+        corner_radius = _meta_corner_radius(meta) or 0.0
+    return Outlet(center=tuple(center), width=width, y_up=y_up, wall_angle=wall_angle, corner_radius=corner_radius)
 
 
 @click.command("arches")
@@ -40,10 +52,13 @@ def _outlet_from(meta_path, center, width, y_up, wall_angle):
               help="Outlet centre in the snapshots' coordinates (length unit of the data).")
 @click.option("--outlet-width", type=float, default=None, metavar="D", help="Outlet width, length unit of the data.")
 @click.option("--meta", "meta_path", type=click.Path(dir_okay=False), default=None,
-              help="meta.json of a virtual-hopper run: outlet_center, outlet_width, y_up (options override it).")
+              help="meta.json of a virtual-hopper run: outlet_center, outlet_width, y_up, floor-disk corner "
+              "radius (options override it).")
 @click.option("--y-up", is_flag=True, help="Coordinates have y up (default: image coordinates, y down).")
 @click.option("--wall-angle", type=float, default=0.0, show_default=True,
               help="Degrees above horizontal of the supports (0: flat floor; a wedge of half-angle b: 90-b).")
+@click.option("--corner-radius", type=float, default=None,
+              help="Radius of rounded outlet corners, length unit (default 0, or the floor disks' radius from --meta).")
 @click.option("--definition", type=click.Choice(["contact", "mutual_stability"]), default="contact",
               show_default=True, help="Arch definition (docs/arches.md).")
 @click.option("--contact-tol", type=float, default=0.05, show_default=True,
@@ -62,14 +77,14 @@ def _outlet_from(meta_path, center, width, y_up, wall_angle):
 @click.option("--plots", "plots_dir", type=click.Path(file_okay=False), default=None,
               help="Write Fig. 4(b)-(d) as fig4b.png, fig4c.png, fig4d.png into DIR.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object.")
-def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_angle, definition, contact_tol,
+def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_angle, corner_radius, definition, contact_tol,
                overlap_tol, search_radius, frame, events_path, key, out_path, plots_dir, as_json):
     """Find and measure the arch over the outlet at every stop in SNAPSHOTS (one row per event)."""
     from ..arches.compare import attach_pause_durations, contrast_features
     from ..arches.table import find_arches, write_arch_table
     from ..io.snapshots import read_snapshots
 
-    outlet = _outlet_from(meta_path, outlet_center, outlet_width, y_up, wall_angle)
+    outlet = _outlet_from(meta_path, outlet_center, outlet_width, y_up, wall_angle, corner_radius)
     snaps = read_snapshots(snapshots, key=key)
     table = find_arches(snaps, outlet, frame=frame, definition=definition, contact_tol=contact_tol,
                         overlap_tol=overlap_tol, search_radius=search_radius, source=str(snapshots),

@@ -15,7 +15,9 @@ and, optionally, constant within an event,
 
     outcome         str    'pause' (the flow restarted by itself) or 'clog' (permanent); empty or
                            missing = unknown
-    pause_duration  float  s, >= 0, how long a pause lasted (NaN for clogs or unknown)
+    pause_duration  float  s, >= 0, how long a pause lasted (NaN for clogs or unknown); a column
+                           named ``duration`` (the virtual hopper's name) is taken instead when
+                           there is no ``pause_duration``
 
 Any further column is kept.  Files: CSV, Parquet, or HDF5 (a pandas/PyTables store, including
 trackpy's stores with one node per frame, or a plain HDF5 file with one dataset per column).
@@ -135,13 +137,14 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
         outcome = np.array(table + [-1], np.int64)[codes]
     else:
         outcome = np.full(n, -1, np.int64)
-    if "pause_duration" in df.columns:
-        raw = df["pause_duration"]
+    dur_col = "pause_duration" if "pause_duration" in df.columns else ("duration" if "duration" in df.columns else None)
+    if dur_col is not None:
+        raw = df[dur_col]
         vals = pd.to_numeric(raw, errors="coerce").to_numpy(float)
         bad = (np.isnan(vals) & raw.notna().to_numpy()) | (vals < 0) | np.isinf(vals)
         if bad.any():
             pos = int(np.flatnonzero(bad)[0])
-            raise SchemaError(f"{source}: {_row(df, pos)}: column 'pause_duration' must be a finite number "
+            raise SchemaError(f"{source}: {_row(df, pos)}: column {dur_col!r} must be a finite number "
                               f">= 0 s or empty, got {raw.iloc[pos]!r}")
         pdur = vals
     else:
@@ -170,7 +173,7 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
     if n > 1:
         first[1:] = ev[1:] != ev[:-1]
     start = np.maximum.accumulate(np.where(first, np.arange(n), 0)) if n else np.zeros(0, np.int64)
-    for col, vals in (("outcome", outcome), ("pause_duration", pdur)):
+    for col, vals in (("outcome", outcome), (dur_col or "pause_duration", pdur)):
         ref = vals[start]
         differ = ~((vals == ref) | (np.isnan(vals) & np.isnan(ref))) if vals.dtype.kind == "f" else vals != ref
         if differ.any():
@@ -184,7 +187,7 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
     out["outcome"] = pd.Categorical.from_codes(outcome, categories=list(OUTCOMES))
     out["pause_duration"] = pdur
     result = pd.DataFrame(out)
-    extra = [c for c in df.columns if c not in out]
+    extra = [c for c in df.columns if c not in out and c != dur_col]
     if extra:
         rest = df[extra] if order is None else df[extra].take(order)
         result = pd.concat([result, rest.reset_index(drop=True)], axis=1)
