@@ -192,7 +192,7 @@ def _compare(fp, mc, keys, z=3.5):
 def test_against_euler_maruyama_with_threshold_above_zero():
     par = params(eps=300.0, r0=1.0, r1=3.0)
     fp = first_passage(par, n=2000, x_stop=2.0, x_restart=12.0)
-    mc = em_events(par, 1500, 7, dt_max=1e-4, x_stop=2.0, x_restart=12.0)
+    mc = em_events(par, 1500, 7, dt_max=5e-5, x_stop=2.0, x_restart=12.0)
     _compare(fp, mc, ("p", "tau_f", "tau_p", "m_f", "mean_clog_time"))
 
 

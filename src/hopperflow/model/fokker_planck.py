@@ -345,6 +345,23 @@ def _factor(M: sp.csc_matrix, what: str):
     return lu
 
 
+def _inverse_iteration(lu, start: np.ndarray, tol: float, maxiter: int = 200):
+    """Inverse iteration about 0 for the Perron mode (positive vector); None if it converges slowly."""
+    v = start / start.sum()
+    mu_old = 0.0
+    for _ in range(maxiter):
+        u = lu.solve(v)
+        su = u.sum()
+        if not np.isfinite(su) or su == 0:
+            return None, None
+        mu = su / v.sum()
+        u = u / su
+        if abs(mu - mu_old) <= tol * abs(mu) and np.max(np.abs(u - v)) <= 10 * tol * np.max(np.abs(u)):
+            return 1.0 / mu + 0j, u
+        v, mu_old = u, mu
+    return None, None
+
+
 def quasi_stationary(params: LangevinParams, *, n: int = 2000, grid: FPGrid | None = None,
                      operator: FPOperator | None = None, method: str = "sparse", gap: bool = False,
                      tol: float = 1e-10) -> QSDResult:
@@ -398,20 +415,25 @@ def quasi_stationary(params: LangevinParams, *, n: int = 2000, grid: FPGrid | No
     A = operator.A
     if method == "sparse":
         lu = _factor(A, "quasi-stationary eigen-solve")
-        op = spla.LinearOperator(A.shape, matvec=lu.solve, dtype=float)
-        k = 2 if gap else 1
-        # a positive start vector: the Perron vector has no sign change
-        v0 = operator.grid.w[operator.node].copy()
-        try:
-            vals, vecs = spla.eigs(op, k=k, which="LM", v0=v0, tol=tol, ncv=min(A.shape[0] - 1, 20),
-                                   maxiter=2000)
-        except spla.ArpackNoConvergence as exc:
-            raise ConvergenceError(f"quasi-stationary eigen-solve: ARPACK did not converge ({exc})") from None
-        lam = 1.0 / vals  # eigenvalues of A from those of A^-1
-        order = np.argsort(-lam.real)
-        lam, vecs = lam[order], vecs[:, order]
-        lam1, v = lam[0], vecs[:, 0]
-        lam2 = lam[1] if gap else math.nan
+        lam1 = v = None
+        if not gap:
+            lam1, v = _inverse_iteration(lu, operator.grid.w[operator.node], tol)
+        lam2 = math.nan
+        if lam1 is None:
+            # slow convergence (small spectral gap) or a gap estimate asked for: Arnoldi on A^-1
+            op = spla.LinearOperator(A.shape, matvec=lu.solve, dtype=float)
+            k = 2 if gap else 1
+            v0 = operator.grid.w[operator.node].copy()  # positive: the Perron vector has no sign change
+            try:
+                vals, vecs = spla.eigs(op, k=k, which="LM", v0=v0, tol=tol, ncv=min(A.shape[0] - 1, 20),
+                                       maxiter=2000)
+            except spla.ArpackNoConvergence as exc:
+                raise ConvergenceError(f"quasi-stationary eigen-solve: ARPACK did not converge ({exc})") from None
+            lam = 1.0 / vals  # eigenvalues of A from those of A^-1
+            order = np.argsort(-lam.real)
+            lam, vecs = lam[order], vecs[:, order]
+            lam1, v = lam[0], vecs[:, 0]
+            lam2 = lam[1] if gap else math.nan
     elif method == "dense":
         import scipy.linalg as sla
 
