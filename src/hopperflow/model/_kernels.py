@@ -156,6 +156,8 @@ SCHEME_EM = 1
 #: Above this noncentrality the exact noncentral chi-square step is replaced by a moment-matched
 #: squared Gaussian (absorption probability exp(-LAM_SWITCH/2) < 3e-9 per step is neglected).
 LAM_SWITCH = 40.0
+#: In pauses the step keeps the kink of the noise at x = 0 this many standard deviations away.
+KAPPA = 4.0
 
 
 @njit(cache=True)
@@ -273,6 +275,15 @@ def _heun_step(x, shift, hs, b, P, table, tlo, thi, s, cache):
     if zn <= 0.0:
         return math.nan
     return 0.5 * b * zn * zn - shift
+
+
+@njit(cache=True)
+def _heun_additive(x, hs, P, table, tlo, thi, s, cache):
+    """Stochastic Heun step (weak order 2) for y = 1, x < 0, where the noise is additive."""
+    dw = math.sqrt(2.0 * P[P_EPS] * hs) * rng_normal(s, cache)
+    f = x * drift_factor(x, P, table, tlo, thi)
+    xp = x + f * hs + dw
+    return x + 0.5 * (f + xp * drift_factor(xp, P, table, tlo, thi)) * hs + dw
 
 
 @njit(cache=True)
@@ -486,6 +497,9 @@ def _trajectory(gid, key0, key1, P, S, table, o_start, o_len, o_mass, f_mass, f_
     thi = S[S_TABHI]
     b = P[P_B]
     e_shift = P[P_E]
+    eps = P[P_EPS]
+    inv_sig0 = 1.0 / math.sqrt(2.0 * eps) if eps > 0.0 else 1e300
+    z0 = math.sqrt(2.0 * e_shift / b)
 
     x = P[P_X0]
     # y from the flow-state balance at x = x0: P(y = 1) = gamma_0 / (gamma_0 + gamma_1)
@@ -533,9 +547,35 @@ def _trajectory(gid, key0, key1, P, S, table, o_start, o_len, o_mass, f_mass, f_
                         k = drift_factor(x, P, table, tlo, thi)
                         xn = _cir_step(x, e_shift, hs, k, b, s, cache)
                 else:
-                    u = 1
-                    hs = h1
-                    xn = _em_step(x, y, hs, P, table, tlo, thi, s, cache)
+                    # y = 1 near x = 0 (a pause): the noise sqrt(2 (b x+ + eps)) has a kink at
+                    # x = 0.  Away from it the step grows with the distance d to the kink
+                    # (in units of sqrt(time) of the local noise) so that the kink is KAPPA
+                    # standard deviations away: additive-noise Heun for x < 0, Lamperti Heun
+                    # for x > 0; next to it Euler-Maruyama on the fine step h1.
+                    if x <= 0.0:
+                        d = -x * inv_sig0
+                    else:
+                        d = math.sqrt(2.0 * (x + e_shift) / b) - z0
+                    q = d / KAPPA
+                    u = int(q * q / h1)
+                    if u > m_big:
+                        u = m_big
+                    if u > n_sub - pos:
+                        u = n_sub - pos
+                    if u <= 1:
+                        u = 1
+                        hs = h1
+                        xn = _em_step(x, y, hs, P, table, tlo, thi, s, cache)
+                    elif x <= 0.0:
+                        hs = u * h1
+                        xn = _heun_additive(x, hs, P, table, tlo, thi, s, cache)
+                    else:
+                        hs = u * h1
+                        xn = _heun_step(x, e_shift, hs, b, P, table, tlo, thi, s, cache)
+                        if math.isnan(xn):
+                            u = 1
+                            hs = h1
+                            xn = _em_step(x, y, hs, P, table, tlo, thi, s, cache)
                 steps += 1
                 pos += u
                 mass += 0.5 * (x + xn) * hs

@@ -1,0 +1,125 @@
+"""Benchmark of the Langevin ensemble simulator against a plain vectorised numpy EM reference.
+
+Prints, in one run:
+
+1. time to solution for an ensemble of flows (default 42,000, events only) with hopperflow's
+   default step control, and for the numpy Euler-Maruyama reference at the step it needs for
+   the same 1% accuracy (``--ref-dt``, default tau0 / 40 from the convergence study in
+   ``docs/langevin.md``), with the statistics of both and the ratio;
+2. trajectory-steps per second: the compiled kernel on plain Euler-Maruyama steps (the same work
+   per step as the reference) and with the default scheme, on 1 and 2 threads, beside numpy;
+3. with ``--convergence``: p, tau_F, tau_P and <T> of the default scheme at dt, dt/2, dt/4 and of
+   Euler-Maruyama at several steps;
+4. with ``--sensitivity``: how p, tau_F, tau_P react to the segmentation thresholds.
+
+Run as ``python benchmarks/bench_langevin.py [--flows N] [--convergence] [--sensitivity]``.
+"""
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from hopperflow.events import summarize_events
+from hopperflow.io.series import open_series
+from hopperflow.model.langevin import default_step, demo_params, simulate, simulate_reference
+
+KEYS = ("p", "tau_f", "tau_p", "mean_clog_time")
+
+
+def _fmt(s):
+    return "  ".join(f"{k}={s[k]:.4f}+-{s[k + '_se']:.4f}" for k in KEYS)
+
+
+def time_to_solution(params, n_flows, ref_dt, threads):
+    simulate(params, 50, seed=0)  # compile
+    t = time.perf_counter()
+    ours = simulate(params, n_flows, seed=1, n_threads=threads)
+    t_ours = time.perf_counter() - t
+    t = time.perf_counter()
+    ev, steps = simulate_reference(params, n_flows, seed=2, dt=ref_dt, return_steps=True)
+    t_ref = time.perf_counter() - t
+    dt, m = default_step(params)
+    print(f"== time to solution, {n_flows} flows, events only ({threads} threads) ==")
+    print(f"hopperflow (dt={dt:.2e} s, pause sub-step {dt / m:.2e} s): {t_ours:8.2f} s  "
+          f"{ours.n_steps / n_flows:7.0f} steps/flow   {_fmt(ours.summary())}")
+    print(f"numpy EM   (dt={ref_dt:.2e} s)                       : {t_ref:8.2f} s  "
+          f"{steps / n_flows:7.0f} steps/flow   {_fmt(summarize_events(ev))}")
+    print(f"ratio numpy / hopperflow: {t_ref / t_ours:.1f}x")
+    return steps / t_ref
+
+
+def steps_per_second(params, numpy_rate):
+    print("== trajectory-steps per second ==")
+    n = 3000
+    out = {}
+    for scheme, dt in (("em", params.tau0 / 160), ("cir", None)):
+        for threads in (1, 2):
+            if threads > numba.config.NUMBA_NUM_THREADS:
+                continue
+            simulate(params, 20, seed=0, scheme=scheme, dt=dt, n_threads=threads)
+            t = time.perf_counter()
+            r = simulate(params, n, seed=3, scheme=scheme, dt=dt, n_threads=threads)
+            el = time.perf_counter() - t
+            out[(scheme, threads)] = r.n_steps / el
+            print(f"numba {scheme:3s} {threads} thread(s): {r.n_steps / el:10.3g} steps/s")
+    print(f"numpy EM (1 core)    : {numpy_rate:10.3g} steps/s")
+    if ("em", 1) in out:
+        print(f"per core, numba EM / numpy EM: {out[('em', 1)] / numpy_rate:.2f}x")
+    if ("em", 2) in out:
+        print(f"second core speed-up (EM): {out[('em', 2)] / out[('em', 1)]:.2f}x   "
+              f"(default scheme: {out[('cir', 2)] / out[('cir', 1)]:.2f}x)")
+
+
+def convergence(params, n_flows):
+    print(f"== convergence, {n_flows} flows per run ==")
+    dt, m = default_step(params)
+    for f in (1, 2, 4):
+        r = simulate(params, n_flows, seed=10 + f, dt=dt / f, pause_substeps=m)
+        print(f"default scheme dt={dt / f:.2e}: {_fmt(r.summary())}")
+    for dte in (params.tau0 / 20, params.tau0 / 40, params.tau0 / 80, params.tau0 / 320):
+        r = simulate(params, n_flows, seed=20, dt=dte, scheme="em")
+        print(f"Euler-Maruyama dt={dte:.2e}: {_fmt(r.summary())}")
+
+
+def sensitivity(params, n_flows):
+    print(f"== segmentation sensitivity ({n_flows} flows, one simulation re-segmented) ==")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "s.h5"
+        simulate(params, n_flows, seed=5, series_path=path)
+        with open_series(path) as sf:
+            base = dict(w_zero=4.0, min_pause=0.1, min_flow_mass=3.0)
+            for key, values in (("w_zero", (1.0, 2.0, 4.0, 8.0, 16.0)), ("min_pause", (0.02, 0.05, 0.1, 0.2, 0.4)),
+                                ("min_flow_mass", (0.0, 1.0, 3.0, 6.0, 12.0))):
+                for v in values:
+                    opts = dict(base, **{key: v})
+                    s = summarize_events(sf.segment(**opts))
+                    print(f"{key}={v:<6g} p={s['p']:.3f} tau_f={s['tau_f']:.3f} s tau_p={s['tau_p']:.3f} s "
+                          f"<T>={s['mean_clog_time']:.3f} s")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--flows", type=int, default=42000)
+    ap.add_argument("--ref-dt", type=float, default=None, help="step of the numpy reference, s")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--convergence", action="store_true")
+    ap.add_argument("--sensitivity", action="store_true")
+    args = ap.parse_args()
+    params = demo_params()
+    print(f"parameters: {params.to_dict()}  (numba threads available: {numba.config.NUMBA_NUM_THREADS})")
+    ref_dt = params.tau0 / 40 if args.ref_dt is None else args.ref_dt
+    numpy_rate = time_to_solution(params, args.flows, ref_dt, args.threads)
+    steps_per_second(params, numpy_rate)
+    if args.convergence:
+        convergence(params, 20000)
+    if args.sensitivity:
+        sensitivity(params, 3000)
+
+
+if __name__ == "__main__":
+    main()
