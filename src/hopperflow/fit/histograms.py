@@ -31,7 +31,7 @@ from ..model.fokker_planck import FPGrid, make_grid, quasi_stationary
 from ..model.params import LangevinParams
 from .calibrate import _check_histogram, _deviance_residuals
 
-__all__ = ["HistogramFit", "fit_flow_rate_histograms", "shape_params", "FIT_KEYS"]
+__all__ = ["HistogramFit", "fit_flow_rate_histograms", "shape_params", "synthetic_histograms", "FIT_KEYS"]
 
 #: The four fitted combinations of each outlet (units: m_L/s, (m_L/s)^2, (m_L/s)^2, 1).
 FIT_KEYS = ("x0", "delta_tau0", "eps_tau0", "r0_tau0")
@@ -260,3 +260,45 @@ def fit_flow_rate_histograms(histograms, *, outlets=None, guess=None, r1_over_r0
                         deviance=deviance, dof=dof, dispersion=dispersion, r1_over_r0=r1_over_r0,
                         edges=[h[0] for h in hists], counts=[h[1] for h in hists], shared=shared,
                         nfev=int(sol.nfev), psi=psi, psi_params=psi_params)
+
+
+def synthetic_histograms(base: LangevinParams, outlets, *, n_samples: int = 20000, seed=None,
+                         a: float = 0.89, beverloo_k: float = 1.5, reference_outlet: float = 3.86,
+                         bins: int = 60, n: int = 800):
+    """Flow-rate histograms drawn from the model's quasi-stationary density at several outlets.
+
+    Along the outlet: delta_tilde = 1/(a D^2); x0 follows the 2D Beverloo law
+    x0 ∝ (D - k)^(3/2) through ``base.x0`` at ``reference_outlet``; eps tau0 and r tau0 stay those
+    of ``base``.  Counts are multinomial with ``n_samples`` per outlet (independent samples; real
+    frame samples are correlated).
+
+    Returns
+    -------
+    list of (edges, counts), list of dict
+        The histograms and the true shape parameters (keys of :data:`FIT_KEYS`).
+
+    Examples
+    --------
+    >>> base = LangevinParams.from_delta_tilde(x0=100.0, tau0=0.03, delta_tilde=0.075, eps=70.0, r0=2.0, r1=10.0)
+    >>> hists, truth = synthetic_histograms(base, [3.5, 4.0], n_samples=1000, seed=1)
+    >>> [int(c.sum()) for _, c in hists], round(float(truth[1]["delta_tau0"] / truth[1]["x0"] ** 2), 4)
+    ([1000, 1000], 0.0702)
+    """
+    from .outlet import delta_tilde_from_outlet
+
+    rng = np.random.default_rng(seed)
+    D = np.atleast_1d(np.asarray(outlets, float))
+    hists, truth = [], []
+    for Dk in D:
+        x0 = base.x0 * ((Dk - beverloo_k) / (reference_outlet - beverloo_k)) ** 1.5
+        dt = delta_tilde_from_outlet(Dk, a)
+        t = {"x0": x0, "delta_tau0": dt * x0**2, "eps_tau0": base.eps * base.tau0, "r0_tau0": base.r0 * base.tau0}
+        par = shape_params(*(t[k] for k in FIT_KEYS), base.r1 / base.r0, psi=base.psi, psi_params=base.psi_params)
+        q = quasi_stationary(par, n=n)
+        lo = max(q.x[0], -0.2 * x0)
+        edges = np.linspace(lo, 2.5 * x0, bins + 1)
+        prob = q.histogram(edges)
+        counts = rng.multinomial(int(n_samples), prob / prob.sum()).astype(float)
+        hists.append((edges, counts))
+        truth.append(t)
+    return hists, truth

@@ -98,8 +98,8 @@ def effective_potential_closed_form(u, delta_tilde: float) -> np.ndarray:
 
     Examples
     --------
-    >>> float(effective_potential_closed_form(1.0, 0.1))
-    0.0
+    >>> abs(float(effective_potential_closed_form(1.0, 0.1))) < 1e-12
+    True
     """
     u = np.asarray(u, float)
     dt_ = real("delta_tilde", delta_tilde, positive=True)

@@ -1,0 +1,176 @@
+"""Tests of the calibration, the joint histogram fit and the outlet-size law."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hopperflow.errors import ParameterError
+from hopperflow.fit.calibrate import calibrate, count_errors
+from hopperflow.fit.histograms import fit_flow_rate_histograms, synthetic_histograms
+from hopperflow.fit.outlet import clog_time_along_law, delta_tilde_from_outlet, fit_outlet_law
+from hopperflow.model.first_passage import first_passage
+from hopperflow.model.params import LangevinParams
+from hopperflow.model.presets import load_preset
+
+TRUE = LangevinParams.from_delta_tilde(x0=100.0, tau0=0.03, delta_tilde=0.07, eps=90.0, r0=3.0, r1=9.0)
+
+
+def _targets(par, n=800):
+    fp = first_passage(par, n=n)
+    return fp, (fp.p, fp.tau_f, fp.tau_p, fp.m_f)
+
+
+def test_calibration_recovers_known_parameters():
+    fp, t = _targets(TRUE)
+    res = calibrate(*t, delta_tilde=TRUE.delta_tilde, switching=(TRUE.r0 + TRUE.r1) * fp.tau_f, n=800, n_final=800)
+    for k in ("x0", "tau0", "delta", "eps", "r0", "r1"):
+        assert getattr(res.params, k) == pytest.approx(getattr(TRUE, k), rel=1e-4), k
+    assert all(abs(v) < 1e-6 for v in res.relative_deviation().values())
+    assert res.x_restart == pytest.approx(0.1 * res.params.x0)
+
+
+def test_reported_uncertainties_match_the_scatter_of_refits():
+    fp, t = _targets(TRUE)
+    err = count_errors(*t, 3000)
+    sw = (TRUE.r0 + TRUE.r1) * fp.tau_f
+    base = calibrate(*t, delta_tilde=TRUE.delta_tilde, errors=err, switching=sw, n=600, n_final=600)
+    rng = np.random.default_rng(5)
+    draws = []
+    for _ in range(12):
+        noisy = [v + rng.normal(0, err[k]) for k, v in zip(("p", "tau_f", "tau_p", "m_f"), t)]
+        r = calibrate(*noisy, delta_tilde=TRUE.delta_tilde, errors=err, switching=sw, n=600, n_final=600,
+                      guess=base.params)
+        draws.append([r.params.x0, r.params.tau0, r.params.eps])
+    sd = np.std(draws, axis=0, ddof=1)
+    reported = np.array([base.std["x0"], base.std["tau0"], base.std["eps"]])
+    # 12 draws: the sample sd lies within [0.55, 1.45] of the true sd with ~99% probability each
+    # (the switching speed is held, so r0 + r1 follows tau_F only)
+    assert np.all(sd / reported > 0.5) and np.all(sd / reported < 1.6), sd / reported
+
+
+def test_delta_tilde_error_is_propagated():
+    fp, t = _targets(TRUE)
+    a = calibrate(*t, delta_tilde=TRUE.delta_tilde, n=600, n_final=600)
+    b = calibrate(*t, delta_tilde=TRUE.delta_tilde, delta_tilde_error=0.05 * TRUE.delta_tilde, n=600, n_final=600)
+    assert b.std["tau0"] > 3 * a.std["tau0"]  # tau0 depends exponentially on 1/delta_tilde
+    # finite-difference check of d tau0 / d delta_tilde against the propagated part
+    h = 0.002 * TRUE.delta_tilde
+    up = calibrate(*t, delta_tilde=TRUE.delta_tilde + h, n=600, n_final=600, guess=a.params)
+    dn = calibrate(*t, delta_tilde=TRUE.delta_tilde - h, n=600, n_final=600, guess=a.params)
+    slope = (up.params.tau0 - dn.params.tau0) / (2 * h)
+    extra = math.sqrt(b.std["tau0"] ** 2 - a.std["tau0"] ** 2)
+    assert extra == pytest.approx(abs(slope) * 0.05 * TRUE.delta_tilde, rel=0.03)
+
+
+def test_written_params_round_trip(tmp_path):
+    fp, t = _targets(TRUE)
+    res = calibrate(*t, delta_tilde=TRUE.delta_tilde, n=500, n_final=500)
+    path = res.to_toml(tmp_path / "PARAMS.toml")
+    back = LangevinParams.from_toml(path)
+    assert back == res.params
+    assert [p.name for p in tmp_path.iterdir()] == ["PARAMS.toml"]
+
+
+def test_preset_is_the_calibration_of_the_paper_numbers():
+    preset = load_preset("paper-D3.86")
+    err = count_errors(0.595, 0.77, 1.26, 69.4, 35000)
+    res = calibrate(0.595, 0.77, 1.26, 69.4, delta_tilde=1 / (0.89 * 3.86**2), errors=err, n=1000, n_final=1000)
+    for k in ("x0", "tau0", "delta", "eps", "r0", "r1"):
+        assert getattr(res.params, k) == pytest.approx(getattr(preset, k), rel=1e-3), k
+
+
+def test_calibration_bad_input():
+    with pytest.raises(ParameterError, match="'p'"):
+        calibrate(1.0, 0.77, 1.26, 69.4, delta_tilde=0.07)
+    with pytest.raises(ParameterError, match="delta_tilde"):
+        calibrate(0.6, 0.77, 1.26, 69.4)
+    with pytest.raises(ParameterError, match="empty"):
+        calibrate(0.6, 0.77, 1.26, 69.4, delta_tilde=0.07, histogram=(np.arange(4.0), np.zeros(3)))
+    with pytest.raises(ParameterError, match="edges"):
+        calibrate(0.6, 0.77, 1.26, 69.4, delta_tilde=0.07, histogram=(np.arange(4.0), np.ones(4)))
+    with pytest.raises(ParameterError, match="switching"):
+        calibrate(0.6, 0.77, 1.26, 69.4, delta_tilde=0.07, switching=None)
+    with pytest.raises(ParameterError, match="tau_f"):
+        calibrate(0.6, -0.77, 1.26, 69.4, delta_tilde=0.07)
+
+
+def test_calibration_with_a_histogram_fits_the_switching_speed():
+    from hopperflow.model.fokker_planck import quasi_stationary
+
+    fp, t = _targets(TRUE, n=600)
+    edges = np.linspace(-20.0, 250.0, 46)
+    prob = quasi_stationary(TRUE, n=600).histogram(edges)
+    counts = np.random.default_rng(2).multinomial(200000, prob / prob.sum())
+    res = calibrate(*t, delta_tilde=TRUE.delta_tilde, errors=count_errors(*t, 20000), switching=None,
+                    histogram=(edges, counts), n=600, n_final=600)
+    sw_true = (TRUE.r0 + TRUE.r1) * fp.tau_f
+    s_fit = (res.params.r0 + res.params.r1)
+    s_std = math.hypot(res.std["r0"], res.std["r1"])  # conservative
+    assert abs(s_fit * fp.tau_f - sw_true) < 4 * s_std * fp.tau_f + 1e-9
+    assert res.params.x0 == pytest.approx(TRUE.x0, abs=4 * res.std["x0"])
+
+
+# ---- histograms and the outlet law
+
+@pytest.mark.slow
+def test_joint_histogram_fit_and_outlet_law_recover_the_truth():
+    base = load_preset("paper-D3.86")
+    D = np.array([3.2, 3.5, 3.86, 4.2, 4.6])
+    hists, truth = synthetic_histograms(base, D, n_samples=20000, seed=11)
+    fit = fit_flow_rate_histograms(hists, outlets=D, r1_over_r0=base.r1 / base.r0)
+    true_dt = np.array([t["delta_tau0"] / t["x0"] ** 2 for t in truth])
+    z = (fit.delta_tilde - true_dt) / fit.delta_tilde_std
+    assert np.all(np.abs(z) < 3.5), z
+    zx = (fit.values["x0"] - [t["x0"] for t in truth]) / fit.std["x0"]
+    assert np.all(np.abs(zx) < 3.5), zx
+    assert abs(fit.values["eps_tau0"][0] - base.eps * base.tau0) < 3.5 * fit.std["eps_tau0"][0]
+    # multinomial data: the deviance is chi-square with dof degrees of freedom
+    assert fit.deviance < fit.dof + 4 * math.sqrt(2 * fit.dof)
+    law = fit_outlet_law(D, fit.delta_tilde, fit.delta_tilde_std)
+    assert abs(law.a - 0.89) < 3.5 * law.a_std
+    free = fit_outlet_law(D, fit.delta_tilde, fit.delta_tilde_std, exponent=None)
+    assert abs(free.exponent - 2.0) < 3.5 * free.exponent_std
+
+
+def test_histogram_fit_bad_input():
+    with pytest.raises(ParameterError, match="empty"):
+        fit_flow_rate_histograms([])
+    with pytest.raises(ParameterError, match="empty"):
+        fit_flow_rate_histograms([(np.arange(5.0), np.zeros(4))])
+    with pytest.raises(ParameterError, match="shared"):
+        fit_flow_rate_histograms([(np.arange(5.0), np.ones(4))], shared=("x0",))
+
+
+def test_outlet_law_exact_and_weighted():
+    D = np.array([3.0, 3.5, 4.0, 4.5])
+    dt = delta_tilde_from_outlet(D, 0.89)
+    law = fit_outlet_law(D, dt, 0.02 * dt)
+    assert law.a == pytest.approx(0.89, rel=1e-12) and law.chi2 == pytest.approx(0.0, abs=1e-18)
+    free = fit_outlet_law(D, dt, 0.02 * dt, exponent=None)
+    assert free.exponent == pytest.approx(2.0, rel=1e-10)
+    # weighted mean of a_k = 1/(dt_k D_k^2) with weights from the errors
+    noisy = dt * np.array([1.02, 0.99, 1.01, 0.97])
+    s = 0.01 * noisy
+    law = fit_outlet_law(D, noisy, s)
+    y, sy = 1 / noisy, s / noisy**2
+    w = D**4 / sy**2
+    assert law.a == pytest.approx(np.sum(w * y / D**2) / np.sum(w), rel=1e-12)
+    with pytest.raises(ParameterError):
+        fit_outlet_law(D, -dt)
+    with pytest.raises(ParameterError):
+        delta_tilde_from_outlet(0.0)
+
+
+def test_clog_time_along_the_law_approaches_the_large_outlet_form():
+    base = load_preset("paper-D3.86")
+    s = clog_time_along_law(base, np.arange(5.0, 9.01, 0.5), n=1200, fit_from=6.5)
+    assert np.all(np.diff(s.mean_clog_time) > 0)
+    # exponent: the single-mode Kramers value 1/6 (Psi = 1), up to the O(delta_tilde) corrections
+    assert s.c_kramers == pytest.approx(1 / 6, rel=1e-10)
+    assert s.c == pytest.approx(1 / 6, rel=0.03)
+    ratio = s.mean_clog_time / s.large_outlet_form()
+    assert np.all(np.abs(ratio[s.outlets >= 6.5] - 1) < 0.03)
+    # <T> ~ tau_F / p at large outlets (pauses are short compared with the flows there)
+    assert s.mean_clog_time[-1] == pytest.approx(s.tau_f[-1] / s.p[-1], rel=0.01)
