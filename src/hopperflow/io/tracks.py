@@ -23,9 +23,11 @@ selection (``flows=``, ``frames=``) and pushes it down to Parquet and HDF5 table
 from __future__ import annotations
 
 import difflib
+import math
 from collections.abc import Iterator
 from pathlib import Path
 
+import numba
 import numpy as np
 import pandas as pd
 
@@ -548,12 +550,14 @@ def validate_tracks(tracks: pd.DataFrame, meta, *, source: str = "tracks", on_er
     n = len(df)
     rows = df["row"].to_numpy() if "row" in df.columns else np.arange(n)
     if "flow_id" in df.columns:
-        fl = pd.to_numeric(df["flow_id"], errors="coerce").to_numpy(float)
-        bad = ~np.isfinite(fl) | (fl != np.round(fl))
-        if bad.any():
-            pos = int(np.flatnonzero(bad)[0])
-            raise SchemaError(f"{source}: row {rows[pos]}: column 'flow_id' must be an integer, got {df['flow_id'].iloc[pos]!r}")
-        flow = fl.astype(np.int64)
+        fl = _numeric(df["flow_id"])
+        if fl.dtype.kind == "f":
+            bad = ~np.isfinite(fl) | (fl != np.round(fl))
+            if bad.any():
+                pos = int(np.flatnonzero(bad)[0])
+                raise SchemaError(f"{source}: row {rows[pos]}: column 'flow_id' must be an integer, "
+                                  f"got {df['flow_id'].iloc[pos]!r}")
+        flow = fl.astype(np.int64, copy=False)
     else:
         flow = np.zeros(n, np.int64)
     problems: dict[int, str] = {}
@@ -567,13 +571,22 @@ def validate_tracks(tracks: pd.DataFrame, meta, *, source: str = "tracks", on_er
             if int(f) not in problems:
                 problems[int(f)] = message_for(int(pos_all[i]))
 
-    frame = pd.to_numeric(df["frame"], errors="coerce").to_numpy(float)
-    flag(~np.isfinite(frame) | (frame != np.round(frame)) | (frame < 0),
-         lambda p: f"{source}: row {rows[p]}: column 'frame' must be a non-negative integer, got {df['frame'].iloc[p]!r}")
-    for c in ("x", "y"):
-        v = pd.to_numeric(df[c], errors="coerce").to_numpy(float)
-        flag(~np.isfinite(v), lambda p, c=c: f"{source}: row {rows[p]}: column {c!r} is NaN or not a number "
-             f"({df[c].iloc[p]!r})")
+    frame = _numeric(df["frame"])
+    xy = {c: np.ascontiguousarray(_numeric(df[c], float)) for c in ("x", "y")}
+    use_diam = "size_class" not in df.columns
+    d = np.ascontiguousarray(_numeric(df["diameter"], float)) if use_diam else np.zeros(0)
+    ref = np.asarray(meta.diameters, float)
+    cls = np.empty(n, np.int64)
+    badbits = np.empty(n, np.int8)
+    _scan(np.ascontiguousarray(frame), xy["x"], xy["y"], d, ref, np.sqrt(ref[1:] * ref[:-1]),
+          meta.diameter_tolerance, meta.pixel_scale, cls, badbits)
+    anybad = badbits.any()
+    if anybad:
+        flag((badbits & 1) != 0, lambda p: f"{source}: row {rows[p]}: column 'frame' must be a non-negative integer, "
+             f"got {df['frame'].iloc[p]!r}")
+        for bit, c in ((2, "x"), (4, "y")):
+            flag((badbits & bit) != 0, lambda p, c=c: f"{source}: row {rows[p]}: column {c!r} is NaN or not a number "
+                 f"({df[c].iloc[p]!r})")
     particle = df["particle"].to_numpy()
     if particle.dtype.kind == "f":
         flag(~np.isfinite(particle), lambda p: f"{source}: row {rows[p]}: column 'particle' is NaN")
@@ -584,10 +597,8 @@ def validate_tracks(tracks: pd.DataFrame, meta, *, source: str = "tracks", on_er
         cls = _classes_from_names(df["size_class"], meta)
         flag(cls < 0, lambda p: f"{source}: row {rows[p]}: column 'size_class': {df['size_class'].iloc[p]!r} is not "
              f"one of {', '.join(meta.class_names)} or 0..{len(meta.diameters) - 1}")
-    else:
-        d = pd.to_numeric(df["diameter"], errors="coerce").to_numpy(float)
-        cls = meta.classify_diameters(d)
-        flag(cls < 0, lambda p: f"{source}: row {rows[p]}: column 'diameter': {df['diameter'].iloc[p]!r} track units "
+    elif anybad:
+        flag((badbits & 8) != 0, lambda p: f"{source}: row {rows[p]}: column 'diameter': {df['diameter'].iloc[p]!r} track units "
              f"= {d[p] * meta.pixel_scale:.4g} mm matches no grain class "
              f"({', '.join(f'{x:g}' for x in meta.diameters)} mm within {meta.diameter_tolerance:.0%}; check --pixel-scale)")
     if problems:
@@ -596,31 +607,35 @@ def validate_tracks(tracks: pd.DataFrame, meta, *, source: str = "tracks", on_er
         for f, msg in problems.items():
             report.skip(f, msg)
     keep = ~np.isin(flow, np.fromiter(problems.keys(), np.int64, len(problems))) if problems else np.ones(n, bool)
-    x = pd.to_numeric(df["x"], errors="coerce").to_numpy(float)[keep]
-    y = pd.to_numeric(df["y"], errors="coerce").to_numpy(float)[keep]
-    if check_outlet and keep.any():
-        check_outlet_in_view(x, y, meta, source=source)
+    x = xy["x"][keep] if problems else xy["x"]
+    y = xy["y"][keep] if problems else xy["y"]
     if particle.dtype.kind == "f":
         pk = particle[keep]
         if np.all(pk == np.round(pk)):
             particle = np.where(np.isfinite(particle), particle, -1).astype(np.int64)
+    def sel(a, dtype=None):
+        a = a[keep] if problems else a
+        return a.astype(dtype, copy=False) if dtype is not None else a
+
     out = pd.DataFrame({
-        "flow_id": flow[keep],
-        "frame": frame[keep].astype(np.int64),
-        "particle": particle[keep],
+        "flow_id": sel(flow),
+        "frame": sel(frame, np.int64),
+        "particle": sel(particle),
         "x": x,
         "y": y,
-        "grain_class": cls[keep].astype(np.int64),
-        "row": rows[keep].astype(np.int64),
-    })
+        "grain_class": sel(cls, np.int64),
+        "row": sel(rows, np.int64),
+    }, copy=False)
     fid = out["flow_id"].to_numpy()
     fr = out["frame"].to_numpy()
+    box = np.zeros(4)
+    unsorted_flow, first_back = _order_and_box(fid, fr, x, y, box) if len(out) else (False, -1)
+    if check_outlet and len(out):
+        check_outlet_in_view(box[:2], box[2:], meta, source=source)
     if len(out) > 1:
-        unsorted_flow = (fid[1:] < fid[:-1]).any()
-        back = (fid[1:] == fid[:-1]) & (fr[1:] < fr[:-1])
-        if unsorted_flow or back.any():
-            if back.any():
-                pos = int(np.flatnonzero(back)[0]) + 1
+        if unsorted_flow or first_back >= 0:
+            if first_back >= 0:
+                pos = int(first_back)
                 # sorted by particle is fine for the mass computation; anything else is sorted here
                 if not _sorted_by_particle(out):
                     report.note(f"{source}: row {int(out['row'].iloc[pos])}: column 'frame' goes back "
@@ -629,6 +644,75 @@ def validate_tracks(tracks: pd.DataFrame, meta, *, source: str = "tracks", on_er
                     return out
             out = out.sort_values(["flow_id"], kind="stable").reset_index(drop=True)
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _order_and_box(fid, fr, x, y, box):
+    """(flow ids ever decrease, first row whose frame goes back within its flow or -1); box gets
+    xmin, xmax, ymin, ymax."""
+    unsorted = False
+    first_back = -1
+    x0, x1, y0, y1 = x[0], x[0], y[0], y[0]
+    for i in range(1, len(fid)):
+        if fid[i] < fid[i - 1]:
+            unsorted = True
+        elif fid[i] == fid[i - 1] and fr[i] < fr[i - 1] and first_back < 0:
+            first_back = i
+        xi = x[i]
+        yi = y[i]
+        if xi < x0:
+            x0 = xi
+        elif xi > x1:
+            x1 = xi
+        if yi < y0:
+            y0 = yi
+        elif yi > y1:
+            y1 = yi
+    box[0] = x0
+    box[1] = x1
+    box[2] = y0
+    box[3] = y1
+    return unsorted, first_back
+
+
+@numba.njit(cache=True, parallel=True, nogil=True)
+def _scan(frame, x, y, diam, ref, cuts, tol, scale, cls, bad):
+    """One pass over the rows: class index of each diameter and a bit mask of row defects.
+
+    bad bits: 1 frame not a non-negative integer, 2 x not finite, 4 y not finite, 8 no class.
+    """
+    n = len(x)
+    nc = len(ref)
+    for i in numba.prange(n):
+        b = 0
+        f = frame[i]
+        if not (f >= 0) or f != math.floor(f):
+            b |= 1
+        if not math.isfinite(x[i]):
+            b |= 2
+        if not math.isfinite(y[i]):
+            b |= 4
+        k = -1
+        if diam.size:
+            d = diam[i] * scale
+            j = 0
+            while j < nc - 1 and d > cuts[j]:
+                j += 1
+            if math.isfinite(d) and abs(d / ref[j] - 1.0) <= tol:
+                k = j
+            else:
+                b |= 8
+        cls[i] = k
+        bad[i] = b
+
+
+def _numeric(col: pd.Series, dtype=None) -> np.ndarray:
+    """A column as a numpy array of numbers (NaN where not a number), without copying numbers."""
+    if col.dtype.kind in "iuf" and not isinstance(col.dtype, pd.api.extensions.ExtensionDtype):
+        a = col.to_numpy()
+    else:
+        a = pd.to_numeric(col, errors="coerce").to_numpy(float)
+    return a.astype(dtype, copy=False) if dtype is not None else a
 
 
 def _sorted_by_particle(df: pd.DataFrame) -> bool:

@@ -180,8 +180,20 @@ def mass_to_events(mass: pd.DataFrame, *, fps: float = 130.0, w_zero: float = _e
     >>> mass_to_events(ms)[["kind", "duration"]].round(2).values.tolist()
     [['flow', 1.02]]
     """
-    ev = _events.segment(mass[["flow_id", "frame", "mass"]], fps=fps, w_zero=w_zero, min_pause=min_pause,
-                         end_quiet=end_quiet, source=source)
+    fid = mass["flow_id"].to_numpy()
+    fr = mass["frame"].to_numpy()
+    same = fid[1:] == fid[:-1]
+    if fid.dtype.kind in "iu" and fr.dtype.kind in "iu" and not (fid[1:] < fid[:-1]).any() \
+            and not (same & (fr[1:] != fr[:-1] + 1)).any() and len(fid):
+        # already grouped by flow with consecutive frames: hand the arrays over without a sort
+        starts = np.flatnonzero(np.r_[True, ~same])
+        offsets = np.r_[starts, len(fid)].astype(np.int64)
+        ev = _events.segment(np.ascontiguousarray(mass["mass"].to_numpy(float)), offsets=offsets,
+                             flow_id=fid[starts], fps=fps, w_zero=w_zero, min_pause=min_pause,
+                             end_quiet=end_quiet, source=source)
+    else:
+        ev = _events.segment(mass[["flow_id", "frame", "mass"]], fps=fps, w_zero=w_zero, min_pause=min_pause,
+                             end_quiet=end_quiet, source=source)
     if outlet_width is not None:
         ev["outlet_width"] = float(outlet_width)
     return ev

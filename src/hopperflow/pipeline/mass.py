@@ -160,7 +160,7 @@ def boundary_fraction(x, y, radius, meta: TrackMetadata):
 
 
 # ----------------------------------------------------------------------------- the kernel
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _accumulate(frame, pidx, x, y, cls, radii, masses, xc, yc, ysign, r, fbase, f_first,
                 inc, dinc, rowcount, last_f, last_phi, first_f, first_phi, first_x, first_u,
                 last_x, last_u, pmass, pcls, jump, stats, err):
@@ -217,7 +217,7 @@ def _accumulate(frame, pidx, x, y, cls, radii, masses, xc, yc, ysign, r, fbase, 
         last_u[p] = u
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _relink(n, first_f, first_phi, first_x, first_u, last_f, last_phi, last_x, last_u, pmass, pcls,
             jump, f_first, f_last, fbase, inc, dinc, zone, link_dist, max_gap, out):
     """Join tracks lost and found again near the outlet under a new id; returns links made.
@@ -294,6 +294,25 @@ def _relink(n, first_f, first_phi, first_x, first_u, last_f, last_phi, last_x, l
     for p in range(n):
         if first_f[p] > f_first and not linked_p[p] and first_phi[p] > 0.0:
             out[1] += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _dense_codes(pid, lo, span):
+    """Dense codes of integer ids in order of first appearance, and the ids in that order."""
+    table = np.full(span, -1, np.int64)
+    codes = np.empty(len(pid), np.int64)
+    uniq = np.empty(len(pid), np.int64)
+    n = 0
+    for i in range(len(pid)):
+        k = pid[i] - lo
+        c = table[k]
+        if c < 0:
+            c = n
+            table[k] = n
+            uniq[n] = pid[i]
+            n += 1
+        codes[i] = c
+    return codes, uniq[:n].copy()
 
 
 class MassAccumulator:
@@ -386,6 +405,12 @@ class MassAccumulator:
         self._cap_p = cap
 
     def _dense(self, particle: np.ndarray) -> np.ndarray:
+        if self._ids is None and particle.dtype.kind in "iu" and len(particle):
+            lo, hi = int(particle.min()), int(particle.max())
+            if hi - lo <= 4 * len(particle) + 4096:
+                codes, uniq = _dense_codes(particle.astype(np.int64, copy=False), lo, hi - lo + 1)
+                self._ids = pd.Index(uniq)
+                return codes
         if self._ids is None:
             self._ids = pd.Index([], dtype=particle.dtype if particle.dtype.kind in "iu" else object)
         codes = self._ids.get_indexer(particle) if len(self._ids) else np.full(len(particle), -1, np.int64)
@@ -500,7 +525,8 @@ def _runs(sorted_keys: np.ndarray):
 
 def ejected_mass(tracks: pd.DataFrame, meta: TrackMetadata, *, source: str = "tracks",
                  link_distance: float | None = None, link_max_gap: int = 10, max_missing_frames: int = 5,
-                 report: PipelineReport | None = None, row_offset: int = 0) -> pd.DataFrame:
+                 report: PipelineReport | None = None, row_offset: int = 0,
+                 threads: int | None = None) -> pd.DataFrame:
     """Mass series M(t) of every flow in a canonical track table.
 
     Parameters
@@ -522,6 +548,9 @@ def ejected_mass(tracks: pd.DataFrame, meta: TrackMetadata, *, source: str = "tr
         Receives skipped flows and counters; a new one is made if None.
     row_offset : int
         Added to row positions in messages (for chunked reading).
+    threads : int, optional
+        Flows computed at once in threads (the kernels release the GIL); default all numba
+        threads for inputs over 200,000 rows.  The result does not depend on it.
 
     Returns
     -------
@@ -552,24 +581,43 @@ def ejected_mass(tracks: pd.DataFrame, meta: TrackMetadata, *, source: str = "tr
         cols = {c: v[order] for c, v in cols.items()}
         rows = rows[order]
     starts, ends = _runs(fid)
-    pieces = []
-    for s, e in zip(starts, ends):
-        flow = fid[s]
+
+    def one(se):
+        s, e = se
         acc = MassAccumulator(meta, link_distance=link_distance, link_max_gap=link_max_gap)
         try:
             acc.add(frame=cols["frame"][s:e], particle=cols["particle"][s:e], x=cols["x"][s:e],
                     y=cols["y"][s:e], grain_class=cols["grain_class"][s:e])
         except _TrackOrderError as exc:
-            row = int(rows[s + exc.position])
-            col = "particle" if exc.code == "duplicate" else "frame"
-            report.skip(_py(flow), f"{source}: row {row}: column {col!r}: {exc}")
-            continue
+            return exc
         run = acc.longest_missing_run()
         if run > max_missing_frames:
-            report.skip(_py(flow), f"{source}: column 'frame': {run} consecutive frames are missing in flow "
+            return run
+        return acc.result()
+
+    jobs = list(zip(starts, ends))
+    if threads is None:
+        threads = min(numba.get_num_threads(), len(jobs)) if len(fid) > 200_000 else 1
+    if threads > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=threads) as ex:  # the kernels release the GIL
+            results = list(ex.map(one, jobs))
+    else:
+        results = [one(j) for j in jobs]
+    pieces = []
+    for (s, e), res in zip(jobs, results):
+        flow = fid[s]
+        if isinstance(res, _TrackOrderError):
+            row = int(rows[s + res.position])
+            col = "particle" if res.code == "duplicate" else "frame"
+            report.skip(_py(flow), f"{source}: row {row}: column {col!r}: {res}")
+            continue
+        if not isinstance(res, tuple):
+            report.skip(_py(flow), f"{source}: column 'frame': {res} consecutive frames are missing in flow "
                         f"{flow} (more than max_missing_frames={max_missing_frames})")
             continue
-        frames, mass, counters = acc.result()
+        frames, mass, counters = res
         for k, v in counters.items():
             report.count(k, v)
         report.flows_analysed.append(_py(flow))

@@ -138,13 +138,15 @@ class TrackMetadata:
         [0, 2, -1]
         """
         d_mm = np.asarray(diameter, dtype=float) * self.pixel_scale
-        ref = np.asarray(self.diameters)
-        rel = np.abs(d_mm[:, None] / ref[None, :] - 1.0) if d_mm.ndim == 1 else None
-        if rel is None:
+        if d_mm.ndim != 1:
             raise ParameterError("argument 'diameter' must be one-dimensional")
-        best = np.argmin(rel, axis=1) if len(ref) else np.zeros(len(d_mm), int)
-        ok = rel[np.arange(len(d_mm)), best] <= self.diameter_tolerance
-        ok &= np.isfinite(d_mm)
+        ref = np.asarray(self.diameters)
+        # nearest class in relative terms: the boundaries are the geometric means of neighbours
+        cuts = np.sqrt(ref[1:] * ref[:-1])
+        best = np.searchsorted(cuts, d_mm)
+        best = np.minimum(best, len(ref) - 1)
+        with np.errstate(invalid="ignore"):
+            ok = np.abs(d_mm / ref[best] - 1.0) <= self.diameter_tolerance
         return np.where(ok, best, -1).astype(np.int64)
 
     def with_changes(self, **changes) -> "TrackMetadata":

@@ -36,15 +36,19 @@ def flow_totals(events: pd.DataFrame) -> pd.DataFrame:
     [[1.0, 2.5, 135.0], [0.0, 2.0, 180.0]]
     """
     ev = validate_events(events)
-    g = ev.groupby("flow_id", sort=True)
-    out = pd.DataFrame({
-        "n_pauses": g["kind"].agg(lambda k: int((k == "pause").sum())),
-        "clog_time": g["duration"].sum(),
-        "mass": g["mass"].sum(),
-        "censored": g["censored"].any(),
-    }).reset_index()
-    out["n_pauses"] = out["n_pauses"].astype(np.int64)
-    return out
+    fid = ev["flow_id"].to_numpy()
+    if len(fid) == 0:
+        return pd.DataFrame({"flow_id": np.zeros(0, np.int64), "n_pauses": np.zeros(0, np.int64),
+                             "clog_time": np.zeros(0), "mass": np.zeros(0), "censored": np.zeros(0, bool)})
+    starts = np.flatnonzero(np.r_[True, fid[1:] != fid[:-1]])  # validate_events sorts by flow, segment
+    pause = (ev["kind"].to_numpy() == "pause").astype(np.int64)
+    return pd.DataFrame({
+        "flow_id": fid[starts],
+        "n_pauses": np.add.reduceat(pause, starts),
+        "clog_time": np.add.reduceat(ev["duration"].to_numpy(float), starts),
+        "mass": np.add.reduceat(ev["mass"].to_numpy(float), starts),
+        "censored": np.maximum.reduceat(ev["censored"].to_numpy(bool).astype(np.int8), starts).astype(bool),
+    })
 
 
 def _share(k: int, n: int, level: float) -> dict:
