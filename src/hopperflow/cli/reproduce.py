@@ -1,0 +1,29 @@
+"""``hopperflow reproduce``: the paper re-made on the embedded default, with a report."""
+from __future__ import annotations
+
+import click
+
+
+@click.command("reproduce")
+@click.option("--out", "out", default="results", show_default=True, type=click.Path(file_okay=False),
+              help="Output folder: results.json, report.html, figures/.")
+@click.option("--flows", default=42_000, show_default=True, type=int, help="Simulated flows at D = 3.86 d_L.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the whole run.")
+@click.option("--quick", is_flag=True, help="A reduced run (3,000 flows) that finishes in under a minute.")
+@click.option("--no-progress", is_flag=True, help="No progress bars.")
+def reproduce(out, flows, seed, quick, no_progress):
+    """Reproduce the paper's numbers and figures (preset paper-D3.86 and four more outlet sizes)."""
+    from ..reproduce import reproduce as run
+
+    res = run(out, flows=flows, seed=seed, quick=quick, progress=not no_progress)
+    width = max(len(k) for k in res.results)
+    click.echo(f"{'quantity':<{width}}  {'paper':>9}  {'this run':>9}  95% interval")
+    for key, rec in res.results.items():
+        this = rec["this_run"]
+        lo, hi = rec["ci"]
+        fmt = (lambda v: f"{v:9.4g}" if isinstance(v, (int, float)) and v is not None else f"{'-':>9}")
+        click.echo(f"{key:<{width}}  {fmt(rec['paper'])}  {fmt(this)}  [{fmt(lo).strip()}, {fmt(hi).strip()}]")
+    click.echo(f"report: {res.out / 'report.html'}")
+
+
+COMMANDS = [reproduce]

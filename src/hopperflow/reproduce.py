@@ -1,0 +1,344 @@
+"""``hopperflow reproduce``: the whole chain on the embedded default, with a report.
+
+Stages (each a function below, each with a progress bar where it is long):
+
+1. **simulate** the calibrated paper preset (D = 3.86 d_L) with series at 130 fps, streamed to HDF5;
+2. **pipeline**: the simulated mass series go through the experiment pipeline exactly as laboratory
+   mass series do (:func:`hopperflow.pipeline.analyze.mass_to_events`), then the statistics
+   (:func:`hopperflow.pipeline.stats.flow_statistics`: the four-state fit with censoring, the shares
+   of flows with pauses, the comparison with the predictions);
+3. **outlets**: four more outlet sizes along the outlet law delta_tilde^-1 = a (D/d_L)^2, simulated
+   with series; their flow-rate histograms are fitted jointly by the Fokker-Planck quasi-stationary
+   density, and the law is fitted to the fitted delta_tilde (Fig. 3);
+4. **arches**: the arch analysis of the virtual-hopper stop snapshots shipped with the package
+   (Fig. 4 and the pause-vs-clog classifier), when the sample is present;
+5. **report**: ``results.json``, ``report.html`` and ``figures/``.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ._validate import count
+from .errors import HopperflowError
+
+__all__ = ["PAPER_VALUES", "OUTLETS", "ReproduceResult", "reproduce"]
+
+log = logging.getLogger(__name__)
+
+#: The paper's numbers (D = 3.86 d_L; c as printed, see docs/fourstate.md).
+PAPER_VALUES: dict[str, float] = {
+    "p": 0.595, "mean_pauses": 0.682, "tau_f": 0.77, "tau_p": 1.26, "m_f": 69.4, "mean_mass": 116.7,
+    "tau_plus": 2.856, "tau_minus": 0.580, "c": 0.301, "frac_paused": 0.38, "frac_one_pause": 0.21,
+    "delta_tilde_law_a": 0.89,
+}
+_UNITS = {"p": "", "mean_pauses": "", "tau_f": "s", "tau_p": "s", "m_f": "m_L", "mean_mass": "m_L",
+          "tau_plus": "s", "tau_minus": "s", "c": "", "frac_paused": "", "frac_one_pause": "",
+          "delta_tilde_law_a": ""}
+_NOTES = {
+    "c": "weight of the tau_+ term; the paper's printed 0.301 is the weight 1 - c of the tau_- term (docs/fourstate.md)",
+    "tau_plus": "derived from the paper's own p, tau_F, tau_P: 2.837 s (docs/fourstate.md)",
+    "tau_minus": "derived from the paper's own p, tau_F, tau_P: 0.575 s (docs/fourstate.md)",
+    "mean_pauses": "(1-p)/p = 0.681 for p = 0.595",
+    "frac_paused": "measured share; the geometric law would give 1 - p = 0.405",
+    "frac_one_pause": "measured share; the geometric law would give p(1-p) = 0.241",
+    "delta_tilde_law_a": "fit of Fig. 3b inset to the Fokker-Planck fits of five simulated outlets",
+}
+#: Outlet sizes D/d_L of the reproduction (the paper's main outlet and four around it).
+OUTLETS: tuple[float, ...] = (3.3, 3.6, 3.86, 4.2, 4.6)
+MAIN_OUTLET = 3.86
+PRESET = "paper-D3.86"
+
+
+@dataclass
+class ReproduceResult:
+    """What :func:`reproduce` made.
+
+    Attributes
+    ----------
+    out : pathlib.Path
+        The output folder.
+    results : dict
+        The content of ``results.json`` (quantity -> paper, this_run, ci).
+    timings : dict
+        Wall time per stage, s.
+    """
+
+    out: Path
+    results: dict
+    timings: dict = field(default_factory=dict)
+
+
+def params_at_outlet(base, outlet: float, *, a: float, reference: float = MAIN_OUTLET):
+    """Langevin parameters at another outlet size along the law delta_tilde^-1 = a (D/d_L)^2.
+
+    x0, tau0 and the switching rates of ``base`` are held; delta follows delta_tilde and eps scales
+    with delta (both noises shrink with the outlet), as in
+    :func:`hopperflow.fit.outlet.clog_time_along_law`.
+    """
+    dtil = 1.0 / (a * outlet**2)
+    delta = dtil * base.x0**2 / base.tau0
+    return base.replace(delta=delta, eps=base.eps * delta / base.delta)
+
+
+def _bar(progress: bool, **kw):
+    from tqdm.auto import tqdm
+
+    return tqdm(disable=not progress, **kw)
+
+
+def _mass_table(flow_ids, offsets, mass, fps):
+    n = np.diff(offsets)
+    frame = np.arange(mass.size) - np.repeat(offsets[:-1], n)
+    return pd.DataFrame({"flow_id": np.repeat(np.asarray(flow_ids, np.int64), n), "frame": frame,
+                         "t": frame / fps, "mass": np.asarray(mass, float)})
+
+
+def pipeline_on_series(series_path, *, progress: bool = False, flows_per_chunk: int = 2048):
+    """Run the experiment pipeline on a simulated series file, chunk by chunk.
+
+    Returns
+    -------
+    events : pandas.DataFrame
+        The event table, as the pipeline makes it from laboratory mass series.
+    w_samples : numpy.ndarray
+        Flow rates W (m_L/s) of every frame while the flows are not over (for Fig. 1b/3a).
+    """
+    from .io.series import open_series
+    from .pipeline.analyze import mass_to_events
+    from .pipeline.stats import flow_rate_samples
+
+    sf = open_series(series_path)
+    parts, samples = [], []
+    try:
+        bar = _bar(progress, total=sf.n_flows, desc="pipeline", unit="flow")
+        for ids, off, m, _x, _y in sf.iter_chunks(flows_per_chunk):
+            mass = _mass_table(ids, off, m, sf.fps)
+            ev = mass_to_events(mass, fps=sf.fps)
+            parts.append(ev)
+            samples.append(flow_rate_samples(mass, sf.fps, events=ev))
+            bar.update(len(ids))
+        bar.close()
+    finally:
+        sf.close()
+    return pd.concat(parts, ignore_index=True), np.concatenate(samples)
+
+
+def _ci_normal(est, se, z=1.959963984540054):
+    return [est - z * se, est + z * se]
+
+
+def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool = False,
+              progress: bool = True, outlet_flows: int | None = None) -> ReproduceResult:
+    """Reproduce the paper's numbers and figures; write results.json, report.html and figures/.
+
+    Parameters
+    ----------
+    out : str or os.PathLike
+        Output folder (created).  Intermediate files go to ``out/work``.
+    flows : int
+        Simulated flows at D = 3.86 d_L (the paper's dataset has about 42,000 over five outlets,
+        35,000 of them at this one).
+    seed : int
+        Seed of everything stochastic.
+    quick : bool
+        A reduced run (3,000 flows, fewer at the other outlets) that finishes in under a minute.
+    progress : bool
+        Progress bars.
+    outlet_flows : int, optional
+        Flows per other outlet (default 4,000, or 500 with ``quick``).
+
+    Returns
+    -------
+    ReproduceResult
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .fit.histograms import fit_flow_rate_histograms
+    from .fit.outlet import fit_outlet_law
+    from .model.langevin import simulate
+    from .model.presets import load_preset
+    from .pipeline.stats import flow_statistics
+    from .report import ReportFigure, write_figures, write_report, write_results_json
+
+    flows = count("flows", flows, minimum=50)
+    seed = count("seed", seed, minimum=0)
+    if quick:
+        flows = min(flows, 3000)
+    n_other = outlet_flows if outlet_flows is not None else (500 if quick else 4000)
+    n_other = count("outlet_flows", n_other, minimum=50)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    work = out / "work"
+    work.mkdir(exist_ok=True)
+    timings: dict[str, float] = {}
+    notes: list[str] = []
+    figures: list = []
+    ss = np.random.SeedSequence(seed)
+    seeds = ss.spawn(len(OUTLETS) + 1)
+    params = load_preset(PRESET)
+    law_a = PAPER_VALUES["delta_tilde_law_a"]
+
+    # 1-2: the main outlet through the experiment pipeline ---------------------------------------
+    t0 = time.perf_counter()
+    main_series = work / "series_D3.86.h5"
+    sim = simulate(params, flows, seed=seeds[0], series_path=main_series, progress=progress)
+    timings["simulate"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    events, w_main = pipeline_on_series(main_series, progress=progress)
+    stats = flow_statistics(events, by=None)
+    stats = stats[0] if isinstance(stats, list) else stats
+    timings["pipeline"] = time.perf_counter() - t0
+    if not events.drop(columns=[c for c in events.columns if c not in sim.events.columns]).reset_index(drop=True).equals(
+            sim.events[[c for c in events.columns if c in sim.events.columns]].reset_index(drop=True)):
+        notes.append("the pipeline's events differ from the simulator's own events (see docs/reproduce.md)")
+    fit = stats.fit
+    summ = fit.summary()
+    results: dict[str, dict] = {}
+    for key in ("p", "mean_pauses", "tau_f", "tau_p", "m_f", "mean_mass", "tau_plus", "tau_minus", "c"):
+        row = summ.loc[key]
+        results[key] = {"paper": PAPER_VALUES[key], "this_run": float(row.estimate),
+                        "ci": [float(row.ci_lo), float(row.ci_hi)]}
+    results["frac_paused"] = {"paper": PAPER_VALUES["frac_paused"], "this_run": float(stats.share_paused["value"]),
+                              "ci": [float(v) for v in stats.share_paused["ci"]]}
+    results["frac_one_pause"] = {"paper": PAPER_VALUES["frac_one_pause"],
+                                 "this_run": float(stats.share_one_pause["value"]),
+                                 "ci": [float(v) for v in stats.share_one_pause["ci"]]}
+
+    # 3: outlet sizes, flow-rate histograms, Fokker-Planck fit, outlet law ------------------------
+    t0 = time.perf_counter()
+    hists, outlets_used = [], []
+    bar = _bar(progress, total=len(OUTLETS), desc="outlets", unit="outlet")
+    for k, D in enumerate(OUTLETS):
+        if D == MAIN_OUTLET:
+            w = w_main
+        else:
+            path = work / f"series_D{D:g}.h5"
+            simulate(params_at_outlet(params, D, a=law_a), n_other, seed=seeds[k + 1], series_path=path)
+            _, w = pipeline_on_series(path)
+        w = w[np.isfinite(w)]
+        hi = np.quantile(w, 0.999)
+        edges = np.linspace(min(-0.1 * hi, w.min()), hi, 61 if not quick else 41)
+        counts, _ = np.histogram(w, bins=edges)
+        hists.append((edges, counts))
+        outlets_used.append(D)
+        bar.update()
+    bar.close()
+    hist_fit = None
+    try:
+        hist_fit = fit_flow_rate_histograms(hists, outlets=outlets_used, n=600 if quick else 800,
+                                            r1_over_r0=params.r1 / params.r0)
+        law = fit_outlet_law(hist_fit.outlets, hist_fit.delta_tilde, hist_fit.delta_tilde_std)
+        results["delta_tilde_law_a"] = {"paper": law_a, "this_run": float(law.a), "ci": _ci_normal(law.a, law.a_std)}
+    except HopperflowError as exc:
+        notes.append(f"Fokker-Planck histogram fit failed: {exc}")
+        law = None
+        results["delta_tilde_law_a"] = {"paper": law_a, "this_run": None, "ci": [None, None]}
+    timings["outlets"] = time.perf_counter() - t0
+
+    for key, rec in results.items():
+        rec["unit"] = _UNITS[key]
+        if key in _NOTES:
+            rec["note"] = _NOTES[key]
+
+    # 4: arches -----------------------------------------------------------------------------------
+    t0 = time.perf_counter()
+    arch_figs, arch_summary = _arches_stage(notes, progress)
+    timings["arches"] = time.perf_counter() - t0
+
+    # 5: figures and report -----------------------------------------------------------------------
+    t0 = time.perf_counter()
+    from .io.series import open_series
+    from .plots.fig1 import fig1b
+    from .plots.fig2 import fig2
+    from .plots.fig3 import fig3a, fig3b
+    from .plots.trajectory import plot_series_trajectory
+
+    sf = open_series(main_series)
+    try:
+        figures.append(ReportFigure("fig1c", "Fig. 1(c): a simulated trajectory and the flow-rate distribution",
+                                    plot_series_trajectory(sf, index=_paused_flow(events)),
+                                    "A flow with a pause from the simulated D = 3.86 d_L ensemble; grey background: hidden mode y = 1."))
+    finally:
+        sf.close()
+    figures.append(ReportFigure("fig2", "Fig. 2(b)-(e): pauses, clogging times and ejected mass",
+                                fig2(events, stats.model),
+                                "Simulated flows segmented by the experiment pipeline (points) and the four-state "
+                                "predictions from the fitted p, tau_F, tau_P, m_F (lines, no further fitting)."))
+    if hist_fit is not None:
+        figures.append(ReportFigure("fig3a", "Fig. 3(a): flow-rate distributions and their Fokker-Planck fits",
+                                    fig3a(hist_fit), "Histograms of W over five outlet sizes (points) and the fitted "
+                                                     "quasi-stationary densities P0 + P1 (lines)."))
+        figures.append(ReportFigure("fig3b", "Fig. 3(b): effective potentials and the outlet law",
+                                    fig3b(hist_fit, law=law), "Phi(x) for each fit; inset: 1/delta_tilde against D/d_L "
+                                                              "with the fitted law a (D/d_L)^2."))
+    figures.extend(arch_figs)
+    write_figures(figures, out / "figures")
+    settings = {"flows (D = 3.86 d_L)": flows, "flows per other outlet": n_other, "outlets (D/d_L)": list(OUTLETS),
+                "fps": 130.0, "quick": quick, "preset": PRESET, "dt (s)": sim.settings.get("dt"),
+                "censored flows": int(sim.n_censored), **{f"time {k} (s)": round(v, 1) for k, v in timings.items()}}
+    if arch_summary:
+        settings.update(arch_summary)
+    record = {**results, "_meta": {"seed": seed, "flows": flows, "quick": quick, "preset": PRESET,
+                                   "params": params.to_dict(), "timings_s": timings}}
+    write_results_json(record, out / "results.json")
+    write_report(out / "report.html", title="hopperflow: reproduction of Hathcock et al.", results=results,
+                 figures=figures, params={k: v for k, v in params.to_dict().items() if k != "psi"} | {
+                     "psi": params.psi, "delta_tilde": params.delta_tilde}, seed=seed, settings=settings, notes=notes)
+    timings["report"] = time.perf_counter() - t0
+    return ReproduceResult(out=out, results=results, timings=timings)
+
+
+def _paused_flow(events: pd.DataFrame) -> int:
+    """Position (in the series file) of the first flow with exactly one pause, else 0."""
+    n = events.groupby("flow_id", sort=True).size()
+    ids = n.index.to_numpy()
+    one = np.flatnonzero(n.to_numpy() == 3)
+    return int(one[0]) if one.size else 0 if ids.size else 0
+
+
+def _arches_stage(notes: list, progress: bool):
+    """Fig. 4 and the classifier from the shipped virtual-hopper snapshots, if present."""
+    try:
+        from .dem.sample import load_dem_sample
+
+        sample = load_dem_sample()
+    except (FileNotFoundError, OSError, ImportError, KeyError) as exc:
+        notes.append(f"arch analysis skipped: no virtual-hopper sample in the package ({type(exc).__name__})")
+        return [], {}
+    from .arches import find_arches
+    from .arches.classify import evaluate_classifiers
+    from .arches.geometry import Outlet
+    from .plots.fig4 import fig4
+    from .report import ReportFigure
+
+    meta = sample["meta"]
+    outlet = Outlet(center=tuple(meta["outlet_center"]), width=float(meta["outlet_width"]), y_up=bool(meta["y_up"]))
+    arches = find_arches(sample["snapshots"], outlet)
+    ok = arches[(arches["status"] == "ok") & arches["outcome"].isin(["pause", "clog"])]
+    summary = {"arch events": int(len(arches)), "arches found": int(len(ok))}
+    figs = []
+    if ok["outcome"].nunique() < 2:
+        notes.append("arch analysis: the sample lacks pauses or clogs with a detected arch")
+        return figs, summary
+    panels = fig4(arches, unit="mm")
+    for key, title in (("fig4b", "Fig. 4(b): arch density, clog minus pause"),
+                       ("fig4c", "Fig. 4(c): minimum arch angle and angle spread"),
+                       ("fig4d", "Fig. 4(d): arch width and height")):
+        if key in panels:
+            figs.append(ReportFigure(key, title, panels[key], "Virtual-hopper (LAMMPS) stop snapshots shipped with hopperflow."))
+    try:
+        n_min = int(ok["outcome"].value_counts().min())
+        rep = evaluate_classifiers(arches, n_splits=max(2, min(5, n_min)), n_bootstrap=300)
+        for name, r in rep.items():
+            summary[f"classifier {name}: ROC AUC"] = f"{r.auc:.3f} [{r.auc_ci[0]:.3f}, {r.auc_ci[1]:.3f}]"
+    except HopperflowError as exc:
+        notes.append(f"pause-vs-clog classifier skipped: {exc}")
+    return figs, summary
