@@ -4,7 +4,7 @@ Prints, in one run:
 
 1. time to solution for an ensemble of flows (default 42,000, events only) with hopperflow's
    default step control, and for the numpy Euler-Maruyama reference at the step it needs for
-   the same 1% accuracy (``--ref-dt``, default tau0 / 40 from the convergence study in
+   the same 1% accuracy (``--ref-dt``, default tau0 / 80 from the convergence study in
    ``docs/langevin.md``), with the statistics of both and the ratio;
 2. trajectory-steps per second: the compiled kernel on plain Euler-Maruyama steps (the same work
    per step as the reference) and with the default scheme, on 1 and 2 threads, beside numpy;
@@ -112,7 +112,7 @@ def main():
     args = ap.parse_args()
     params = demo_params()
     print(f"parameters: {params.to_dict()}  (numba threads available: {numba.config.NUMBA_NUM_THREADS})")
-    ref_dt = params.tau0 / 40 if args.ref_dt is None else args.ref_dt
+    ref_dt = params.tau0 / 80 if args.ref_dt is None else args.ref_dt
     numpy_rate = time_to_solution(params, args.flows, ref_dt, args.threads)
     steps_per_second(params, numpy_rate)
     if args.convergence:

@@ -56,6 +56,22 @@ def test_uniform_and_normal_moments():
     assert abs(z.var() - 1) < 4 * np.sqrt(2 / n)
 
 
+def test_ziggurat_normals_have_the_normal_law_and_tails():
+    from scipy import stats
+
+    s = np.empty(4, np.uint64)
+    K.rng_seed(s, np.uint64(11), np.uint64(12), 3)
+    cache = np.zeros(2)
+    n = 200000
+    z = K.normals(s, n)
+    assert stats.kstest(z, "norm").pvalue > 1e-3
+    # the base strip's tail (|z| > r = 3.4426) has its own sampler
+    p_tail = 2 * stats.norm.sf(3.442619855899)
+    assert abs(np.mean(np.abs(z) > 3.442619855899) - p_tail) < 4 * np.sqrt(p_tail / n)
+    assert abs(np.mean(z > 2.0) - stats.norm.sf(2.0)) < 4 * np.sqrt(stats.norm.sf(2.0) / n)
+    assert cache[0] == 0.0
+
+
 def test_streams_of_neighbouring_trajectories_are_uncorrelated():
     a, b = np.empty(4, np.uint64), np.empty(4, np.uint64)
     K.rng_seed(a, np.uint64(7), np.uint64(9), 100)

@@ -6,7 +6,7 @@ Everything here is numba code working on plain arrays; the public wrapper is
 - an inline xoshiro256++ generator per trajectory, seeded by splitmix64 from two 64-bit keys
   (derived from ``numpy.random.SeedSequence(seed)``) and the trajectory's global index, so that a
   trajectory's random stream depends only on ``(seed, flow_id)``: never on the thread count,
-  the chunking or the order of evaluation;
+  the chunking or the order of evaluation; normals by a 128-layer ziggurat;
 - the step of the flow rate x (two schemes, see ``docs/langevin.md``):
 
   * ``SCHEME_CIR`` (default): in the hidden mode y = 0 the noise is sqrt(2 b x), b = delta/x0,
@@ -93,19 +93,80 @@ def rng_uniform(s):
     return (float(_next(s) >> _U11) + 1.0) * _TWO53
 
 
+def _ziggurat_tables():
+    # Marsaglia & Tsang (2000), "The ziggurat method for generating random variables", 128 layers
+    m1 = 2147483648.0
+    dn = 3.442619855899
+    tn = dn
+    vn = 9.91256303526217e-3
+    kn = np.zeros(128, np.int64)
+    wn = np.zeros(128)
+    fn = np.zeros(128)
+    q = vn / math.exp(-0.5 * dn * dn)
+    kn[0] = int((dn / q) * m1)
+    kn[1] = 0
+    wn[0] = q / m1
+    wn[127] = dn / m1
+    fn[0] = 1.0
+    fn[127] = math.exp(-0.5 * dn * dn)
+    for i in range(126, 0, -1):
+        dn = math.sqrt(-2.0 * math.log(vn / dn + math.exp(-0.5 * dn * dn)))
+        kn[i + 1] = int((dn / tn) * m1)
+        tn = dn
+        fn[i] = math.exp(-0.5 * dn * dn)
+        wn[i] = dn / m1
+    return kn, wn, fn
+
+
+_ZKN, _ZWN, _ZFN = _ziggurat_tables()
+_ZR = 3.442619855899
+_U32 = np.uint64(32)
+_U127 = np.uint64(127)
+
+
+@njit(cache=True)
+def _int32_hi(r):
+    # the upper 32 bits of a 64-bit draw as a signed integer
+    v = np.int64(r >> _U32)
+    return v - 4294967296 if v >= 2147483648 else v
+
+
 @njit(cache=True)
 def rng_normal(s, cache):
-    """A standard normal number (Box-Muller; ``cache`` is float64[2]: flag, spare value)."""
-    if cache[0] != 0.0:
-        cache[0] = 0.0
-        return cache[1]
-    u1 = rng_uniform(s)
-    u2 = rng_uniform(s)
-    r = math.sqrt(-2.0 * math.log(u1))
-    th = 2.0 * math.pi * u2
-    cache[0] = 1.0
-    cache[1] = r * math.sin(th)
-    return r * math.cos(th)
+    """A standard normal number (128-layer ziggurat, Marsaglia & Tsang 2000): the layer from the
+    low 7 bits and the abscissa from the high 32 bits of one 64-bit draw.  ``cache`` is unused
+    (kept for the call signature)."""
+    r = _next(s)
+    iz = np.int64(r & _U127)
+    hz = _int32_hi(r)
+    if abs(hz) < _ZKN[iz]:
+        return hz * _ZWN[iz]
+    while True:
+        if iz == 0:
+            while True:
+                xx = -math.log(rng_uniform(s)) / _ZR
+                yy = -math.log(rng_uniform(s))
+                if yy + yy >= xx * xx:
+                    break
+            return _ZR + xx if hz > 0 else -_ZR - xx
+        xx = hz * _ZWN[iz]
+        if _ZFN[iz] + rng_uniform(s) * (_ZFN[iz - 1] - _ZFN[iz]) < math.exp(-0.5 * xx * xx):
+            return xx
+        r = _next(s)
+        iz = np.int64(r & _U127)
+        hz = _int32_hi(r)
+        if abs(hz) < _ZKN[iz]:
+            return hz * _ZWN[iz]
+
+
+@njit(cache=True)
+def normals(s, n):
+    """n standard normal numbers from the generator state ``s`` (for tests)."""
+    cache = np.zeros(2)
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = rng_normal(s, cache)
+    return out
 
 
 @njit(cache=True)
@@ -156,6 +217,9 @@ SCHEME_EM = 1
 #: Above this noncentrality the exact noncentral chi-square step is replaced by a moment-matched
 #: squared Gaussian (absorption probability exp(-LAM_SWITCH/2) < 3e-9 per step is neglected).
 LAM_SWITCH = 40.0
+#: The Lamperti (Heun) step is used where 2 (x + eps y / b) / (b dt) >= LAM_REGION, i.e. where the
+#: Lamperti variable z is at least sqrt(LAM_REGION dt), four standard deviations of a step, from 0.
+LAM_REGION = 16.0
 #: In pauses the step keeps the kink of the noise at x = 0 this many standard deviations away.
 KAPPA = 4.0
 

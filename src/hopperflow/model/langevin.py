@@ -77,10 +77,10 @@ def default_step(params: LangevinParams, *, fps: float = 130.0, scheme: str = "c
     Returns
     -------
     dt : float
-        The (large) step, s: tau0 / 4 for the default scheme (tau0 / 160 for EM), at most one
+        The (large) step, s: tau0 / 8 for the default scheme (tau0 / 160 for EM), at most one
         frame.
     pause_substeps : int
-        Fine sub-steps per large step for pauses (y = 1 near x = 0): 16, so the finest step,
+        Fine sub-steps per large step for pauses (y = 1 near x = 0): 8, so the finest step,
         used next to the kink of the noise at x = 0, is tau0 / 64.
 
     Notes
@@ -94,11 +94,11 @@ def default_step(params: LangevinParams, *, fps: float = 130.0, scheme: str = "c
     >>> p = LangevinParams.from_delta_tilde(x0=90.0, tau0=0.02, delta_tilde=0.075, eps=60.0, r0=10.0, r1=15.0)
     >>> dt, m = default_step(p)
     >>> round(dt, 6), m
-    (0.005, 16)
+    (0.0025, 8)
     """
     frame = 1.0 / fps
     if scheme == "cir":
-        return min(params.tau0 / 4.0, frame), 16
+        return min(params.tau0 / 8.0, frame), 8
     if scheme == "em":
         return min(params.tau0 / 160.0, frame), 1
     raise ParameterError(f"parameter 'scheme' must be one of {', '.join(SCHEMES)}, got {scheme!r}")
@@ -171,8 +171,8 @@ def _settings_vector(params, *, fps, dt, pause_substeps, t_max, scheme, seg, sto
     S[K.S_NSUB] = n0 * m
     S[K.S_M] = m
     h0 = frame / n0
-    # region of the exact CIR step in y = 1: x + eps/b >= lam_switch * c (c = b h / 2)
-    S[K.S_XB] = K.LAM_SWITCH * 0.5 * (params.delta / params.x0) * h0
+    # the Lamperti-Heun step is used where x + eps y / b >= lam_region * b h / 2
+    S[K.S_XB] = K.LAM_REGION * 0.5 * (params.delta / params.x0) * h0
     S[K.S_WZERO] = seg["w_zero"]
     S[K.S_LMIN] = seg["l_min"]
     S[K.S_LEND] = seg["l_end"]
