@@ -119,6 +119,16 @@ def test_chunked_file_equals_in_memory(noisy, tmp_path):
     pd.testing.assert_frame_equal(whole, by_frame)
 
 
+def test_statistics_per_outlet_size():
+    a = analyze_tracks(*(lambda r: (r.tracks, r.meta))(synthetic_recording(3, seed=1, n_static=0))).events
+    b = analyze_tracks(*(lambda r: (r.tracks, r.meta))(synthetic_recording(3, seed=2, n_static=0,
+                                                                           outlet_width=40.0))).events
+    b["flow_id"] += 100
+    st = flow_statistics(pd.concat([a, b], ignore_index=True))
+    assert [s.outlet_width for s in st] == pytest.approx([33.2 / 8.6, 40.0 / 8.6], abs=1e-4)
+    assert [s.n_flows for s in st] == [3, 3]
+
+
 def test_statistics_recover_four_state_parameters():
     """Many clean synthetic flows drawn from a four-state schedule: the fit recovers (p, tau_F, tau_P)."""
     p, tau_f, tau_p = 0.6, 0.8, 1.2
@@ -168,12 +178,17 @@ def test_cli_analyze_and_stats(tmp_path, capsys):
     assert rep["n_flows_analysed"] == 4
     assert read_mass(tmp_path / "m.parquet")["flow_id"].nunique() == 4
     rc = main(["stats", str(tmp_path / "ev.parquet"), "--json", "--mass", str(tmp_path / "m.parquet"),
-               "--plots", str(tmp_path / "plots")])
+               "--plots", str(tmp_path / "plots"), "--fp-fit"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     assert out["groups"][0]["n_flows"] == 4
+    # the steady rate of the synthetic hopper: 60 grains/s of mean mass (0.487 + 0.740 + 1) / 3 m_L
+    assert out["fokker_planck"]["x0_mL_per_s"][0] == pytest.approx(60 * (0.4868 + 0.7404 + 1) / 3, rel=0.12)
+    assert len(out["plots"]) == 3
     assert all((tmp_path / "plots" / p.split("/")[-1]).exists() for p in out["plots"])
     # bad input: exit 2, one line
+    rc = main(["stats", str(tmp_path / "ev.parquet"), "--fp-fit"])
+    assert rc == 2 and "needs '--mass" in capsys.readouterr().err
     rc = main(["analyze", str(tmp_path / "t.csv"), "--outlet-center", "9000", "0", "--outlet-width", "30",
                "--out", str(tmp_path / "x.parquet")])
     err = capsys.readouterr().err

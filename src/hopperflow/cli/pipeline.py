@@ -95,7 +95,9 @@ def analyze(tracks, fps, outlet_center, outlet_width, out, mass_out, y_up, pixel
               help="Mass series (from analyze --mass-out) for the flow-rate histogram.")
 @click.option("--fps", type=float, default=130.0, show_default=True, help="Frame rate of --mass, frames/s.")
 @click.option("--level", type=float, default=0.95, show_default=True, help="Confidence level.")
-def stats(events, as_json, plots, mass_path, fps, level):
+@click.option("--fp-fit", is_flag=True, help="With --mass: fit the flow-rate histograms by the Fokker-Planck "
+              "quasi-stationary density (Fig. 3a).")
+def stats(events, as_json, plots, mass_path, fps, level, fp_fit):
     """Statistics per outlet size: p, tau_F, tau_P, m_F with intervals, pause shares, four-state comparison."""
     from ..io.events import read_events
     from ..pipeline.stats import flow_rate_histogram, flow_statistics
@@ -110,6 +112,20 @@ def stats(events, as_json, plots, mass_path, fps, level):
         mass = read_mass(mass_path)
         h, e = flow_rate_histogram(mass, fps, events=ev, bins=60)
         out["flow_rate_histogram"] = {"density": h.tolist(), "edges_mL_per_s": e.tolist()}
+    fp = None
+    if fp_fit:
+        if mass is None:
+            from ..errors import ParameterError
+
+            raise ParameterError("option '--fp-fit' needs '--mass MASS' (the flow rates come from the mass series)")
+        from ..pipeline.stats import fokker_planck_fit
+
+        fp = fokker_planck_fit(mass, ev, fps)
+        out["fokker_planck"] = {
+            "outlets_dl": fp.outlets.tolist(), "x0_mL_per_s": fp.values["x0"].tolist(),
+            "delta_tau0": fp.values["delta_tau0"].tolist(), "eps_tau0": fp.values["eps_tau0"].tolist(),
+            "r0_tau0": fp.values["r0_tau0"].tolist(), "delta_tilde": fp.delta_tilde.tolist(),
+            "delta_tilde_std": fp.delta_tilde_std.tolist(), "deviance": fp.deviance, "dof": fp.dof}
     if plots is not None:
         from ..io._atomic import atomic_path
         from ..plots.fig1 import fig1b
@@ -125,6 +141,13 @@ def stats(events, as_json, plots, mass_path, fps, level):
             with atomic_path(d / f"fig2_{tag}.png") as tmp:
                 fig.savefig(tmp, dpi=120, format="png")
             written.append(str(d / f"fig2_{tag}.png"))
+        if fp is not None:
+            from ..plots.fig3 import fig3a
+
+            fig = fig3a(fp)
+            with atomic_path(d / "fig3a.png") as tmp:
+                fig.savefig(tmp, dpi=120, format="png")
+            written.append(str(d / "fig3a.png"))
         if mass is not None:
             fig = fig1b(mass, fps=fps, events=ev)
             with atomic_path(d / "fig1b.png") as tmp:
@@ -151,6 +174,12 @@ def stats(events, as_json, plots, mass_path, fps, level):
             if k in comp:
                 rows.append((f"KS {k} vs four-state", f"{comp[k]['ks']:.3f} (p = {comp[k]['pvalue']:.3g})", ""))
         echo_table(rows)
+    if "fokker_planck" in out:
+        f = out["fokker_planck"]
+        for k, D in enumerate(f["outlets_dl"]):
+            click.echo(f"Fokker-Planck fit, D = {D:g} d_L: x0 = {f['x0_mL_per_s'][k]:.4g} m_L/s, "
+                       f"delta_tilde = {f['delta_tilde'][k]:.3g} +- {f['delta_tilde_std'][k]:.2g}")
+        click.echo(f"  deviance {f['deviance']:.4g} on {f['dof']} degrees of freedom")
     for p in out.get("plots", []):
         click.echo(f"plot written to {p}")
     return 0

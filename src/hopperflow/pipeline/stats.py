@@ -18,7 +18,8 @@ from scipy import stats as _st
 from ..errors import SchemaError
 from ..events import flow_rate, validate_events
 
-__all__ = ["OutletStatistics", "flow_statistics", "flow_totals", "flow_rate_samples", "flow_rate_histogram"]
+__all__ = ["OutletStatistics", "flow_statistics", "flow_totals", "flow_rate_samples", "flow_rate_histogram",
+           "flow_rate_histograms", "fokker_planck_fit"]
 
 
 def flow_totals(events: pd.DataFrame) -> pd.DataFrame:
@@ -278,3 +279,58 @@ def flow_rate_histogram(mass: pd.DataFrame, fps: float, *, events: pd.DataFrame 
     """
     w = flow_rate_samples(mass, fps, events=events)
     return np.histogram(w, bins=bins, density=density)
+
+
+def flow_rate_histograms(mass: pd.DataFrame, events: pd.DataFrame, fps: float, *, by: str = "outlet_width",
+                         bins: int = 60, w_range: tuple[float, float] | None = None):
+    """Flow-rate histograms (counts) per outlet size, for the Fokker-Planck fit (Fig. 3a).
+
+    Returns
+    -------
+    (outlets, histograms)
+        Outlet sizes D/d_L (None for an ungrouped table) and ``(edges, counts)`` per outlet,
+        edges in m_L/s, from every frame of every flow up to its clog.
+    """
+    ev = validate_events(events)
+    groups = [(None, ev)]
+    if by in ev.columns:
+        groups = [(float(k), g) for k, g in ev.groupby(by, sort=True)]
+    outlets, hists = [], []
+    for key, g in groups:
+        sub = mass[mass["flow_id"].isin(g["flow_id"].unique())]
+        w = flow_rate_samples(sub, fps, events=g)
+        if w.size == 0:
+            continue
+        lo, hi = w_range if w_range is not None else (float(np.quantile(w, 0.0005)), float(np.quantile(w, 0.9995)))
+        counts, edges = np.histogram(w, bins=bins, range=(lo, hi))
+        outlets.append(key)
+        hists.append((edges, counts.astype(float)))
+    return outlets, hists
+
+
+def fokker_planck_fit(mass: pd.DataFrame, events: pd.DataFrame, fps: float, *, bins: int = 60, n: int = 600,
+                      max_nfev: int = 60, kind: str = "qsd", r1_over_r0: float | None = None):
+    """Fit the flow-rate histograms per outlet by the Fokker-Planck density of the Langevin model.
+
+    Uses :func:`hopperflow.fit.histograms.fit_flow_rate_histograms` (``kind='qsd'``: the
+    quasi-stationary eigenfunction, as in the paper; ``'occupation'``: the occupation density of
+    trajectories until the clog).  ``r1_over_r0`` defaults to (1 - p)/p of the four-state fit
+    (Eq. 3 read backwards, p = r1/(r0 + r1) gives r1/r0 = p/(1 - p)).
+
+    Returns
+    -------
+    hopperflow.fit.histograms.HistogramFit
+        Draw it with :func:`hopperflow.plots.fig3.fig3a`.
+    """
+    from ..fit.histograms import fit_flow_rate_histograms
+    from ..model.fourstate import FourStateModel
+
+    outlets, hists = flow_rate_histograms(mass, events, fps, bins=bins)
+    if not hists:
+        raise SchemaError("mass series: no flow-rate samples to fit")
+    if r1_over_r0 is None:
+        p = FourStateModel.fit(events).p
+        r1_over_r0 = p / (1 - p) if p < 1 else 1e3
+    labels = [0.0 if o is None else o for o in outlets]
+    return fit_flow_rate_histograms(hists, outlets=labels, r1_over_r0=r1_over_r0, shared=(), n=n,
+                                    max_nfev=max_nfev, kind=kind)
