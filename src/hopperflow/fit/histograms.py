@@ -27,7 +27,7 @@ from scipy import optimize
 
 from .._validate import real
 from ..errors import ConvergenceError, ParameterError
-from ..model.fokker_planck import FPGrid, make_grid, quasi_stationary
+from ..model.fokker_planck import FPGrid, assemble, make_grid, occupation_density, quasi_stationary
 from ..model.params import LangevinParams
 from .calibrate import _check_histogram, _deviance_residuals
 
@@ -86,6 +86,7 @@ class HistogramFit:
     nfev: int = 0
     psi: object = "constant"
     psi_params: dict = field(default_factory=dict)
+    kind: str = "qsd"
 
     def params(self, k: int) -> LangevinParams:
         """Shape parameters (tau0 = 1 s) of histogram ``k``."""
@@ -93,14 +94,16 @@ class HistogramFit:
                             psi=self.psi, psi_params=self.psi_params)
 
     def density(self, k: int, n: int = 1500):
-        """The fitted quasi-stationary result of histogram ``k`` (QSDResult)."""
+        """The fitted model density of histogram ``k`` (QSDResult or OccupationResult)."""
+        if self.kind == "occupation":
+            return occupation_density(self.params(k), n=n)
         return quasi_stationary(self.params(k), n=n)
 
 
 def _unit_grid(ref: LangevinParams, n: int) -> FPGrid:
     """The grid of ``ref`` in units of its x0; scaled by each trial x0 during the fit, so that the
     nodes move smoothly with the parameters (no re-meshing noise in finite-difference Jacobians)."""
-    g = make_grid(ref, n)
+    g = make_grid(ref, n, points=[ref.x0])
     return FPGrid(x=g.x / ref.x0, w=g.w / ref.x0, i0=g.i0)
 
 
@@ -110,7 +113,7 @@ def _scaled(unit: FPGrid, x0: float) -> FPGrid:
 
 def fit_flow_rate_histograms(histograms, *, outlets=None, guess=None, r1_over_r0: float = 5.0,
                              shared=("eps_tau0", "r0_tau0"), psi="constant", psi_params=None, n: int = 800,
-                             max_nfev: int = 60) -> HistogramFit:
+                             max_nfev: int = 60, kind: str = "qsd") -> HistogramFit:
     """Fit several flow-rate histograms jointly by the quasi-stationary density of the Langevin model.
 
     Parameters
@@ -132,6 +135,10 @@ def fit_flow_rate_histograms(histograms, *, outlets=None, guess=None, r1_over_r0
         Grid nodes per QSD solve.
     max_nfev : int
         Budget of residual evaluations.
+    kind : {"qsd", "occupation"}
+        Model density: the quasi-stationary eigenfunction (the paper's choice) or the occupation
+        density of trajectories from x0 until the clog (what a histogram of every frame of every
+        flow measures; see :func:`hopperflow.model.fokker_planck.occupation_density`).
 
     Returns
     -------
@@ -166,6 +173,8 @@ def fit_flow_rate_histograms(histograms, *, outlets=None, guess=None, r1_over_r0
     if bad:
         raise ParameterError(f"parameter 'shared': only eps_tau0 and r0_tau0 can be shared, got {sorted(bad)}")
     psi_params = dict(psi_params or {})
+    if kind not in ("qsd", "occupation"):
+        raise ParameterError(f"parameter 'kind' must be 'qsd' or 'occupation', got {kind!r}")
     # --- starting values from moments: mean ~ x0 (the zero peak pulls it down), variance ~ delta_tau0
     if guess is None:
         guess = []
@@ -209,7 +218,11 @@ def fit_flow_rate_histograms(histograms, *, outlets=None, guess=None, r1_over_r0
         for k, (edges, counts) in enumerate(hists):
             try:
                 par = shape_params(*(vals[key][k] for key in FIT_KEYS), r1_over_r0, psi=psi, psi_params=psi_params)
-                q = quasi_stationary(par, grid=_scaled(units[k], par.x0))
+                grid = _scaled(units[k], par.x0)
+                if kind == "qsd":
+                    q = quasi_stationary(par, grid=grid)
+                else:
+                    q = occupation_density(par, operator=assemble(par, grid))
                 prob = q.histogram(edges)
             except (ParameterError, ConvergenceError):
                 out[offs[k]:offs[k + 1]] = 1e3
@@ -259,7 +272,7 @@ def fit_flow_rate_histograms(histograms, *, outlets=None, guess=None, r1_over_r0
     return HistogramFit(outlets=outlets, values=vals, std=std, delta_tilde=dt, delta_tilde_std=dts,
                         deviance=deviance, dof=dof, dispersion=dispersion, r1_over_r0=r1_over_r0,
                         edges=[h[0] for h in hists], counts=[h[1] for h in hists], shared=shared,
-                        nfev=int(sol.nfev), psi=psi, psi_params=psi_params)
+                        nfev=int(sol.nfev), psi=psi, psi_params=psi_params, kind=kind)
 
 
 def synthetic_histograms(base: LangevinParams, outlets, *, n_samples: int = 20000, seed=None,

@@ -28,7 +28,8 @@ from .._validate import count, real
 from ..errors import ConvergenceError, ParameterError
 from .params import LangevinParams
 
-__all__ = ["FPGrid", "FPOperator", "QSDResult", "make_grid", "assemble", "quasi_stationary"]
+__all__ = ["FPGrid", "FPOperator", "QSDResult", "OccupationResult", "make_grid", "assemble", "quasi_stationary",
+           "occupation_density"]
 
 # The densities are neglected where their log-decay from the bulk exceeds this.
 _TAIL_LOG = 36.0
@@ -262,31 +263,8 @@ def assemble(params: LangevinParams, grid: FPGrid) -> FPOperator:
                       exit_rate=exit_rate)
 
 
-@dataclass(frozen=True)
-class QSDResult:
-    """The slowest-decaying mode of the Fokker-Planck operator.
-
-    Attributes
-    ----------
-    eigenvalue : float
-        lambda_1 < 0, 1/s; the survival probability decays as exp(lambda_1 t) at long times.
-    x : ndarray
-        Grid nodes, m_L/s.
-    p0, p1 : ndarray
-        Densities of the mode in y = 0 and y = 1 on the nodes, 1/(m_L/s); p0 is 0 for x <= 0.
-        Normalised: the integral of p0 + p1 over x is 1.
-    weights : ndarray
-        Control-volume widths (m_L/s), so that ``(p0 + p1) @ weights == 1``.
-    gap : float
-        Re(lambda_2) / lambda_1 (> 1), the separation from the next mode (nan if not computed).
-    """
-
-    eigenvalue: float
-    x: np.ndarray
-    p0: np.ndarray
-    p1: np.ndarray
-    weights: np.ndarray
-    gap: float = math.nan
+class _Density:
+    """Densities P_0, P_1 on the grid nodes with exact piecewise-linear bin integrals (shared methods)."""
 
     @property
     def density(self) -> np.ndarray:
@@ -294,22 +272,17 @@ class QSDResult:
         return self.p0 + self.p1
 
     @property
-    def decay_time(self) -> float:
-        """1/|lambda_1|, s."""
-        return -1.0 / self.eigenvalue
-
-    @property
     def fraction_y1(self) -> float:
-        """Probability of y = 1 in the quasi-stationary state."""
+        """Probability of y = 1."""
         return float(self.p1 @ self.weights)
 
     def mean(self) -> float:
-        """Mean flow rate in the quasi-stationary state, m_L/s."""
+        """Mean flow rate, m_L/s."""
         return float((self.density * self.x) @ self.weights)
 
     def histogram(self, edges) -> np.ndarray:
         """Probability of each bin ``[edges[k], edges[k+1])`` (m_L/s), by integrating the
-        piecewise-linear density exactly."""
+        piecewise-linear density exactly (normalised over the grid)."""
         edges = np.asarray(edges, float)
         if edges.ndim != 1 or edges.size < 2 or np.any(np.diff(edges) <= 0):
             raise ParameterError("argument 'edges' must be a strictly increasing 1-d array of >= 2 values")
@@ -324,8 +297,56 @@ class QSDResult:
             slope = (d[k + 1] - d[k]) / hk
             return cum[k] + d[k] * t + 0.5 * slope * t * t
 
-        c = cdf(edges)
-        return np.diff(c) / cum[-1]
+        return np.maximum(np.diff(cdf(edges)), 0.0) / cum[-1]
+
+
+@dataclass(frozen=True)
+class QSDResult(_Density):
+    """The slowest-decaying mode of the Fokker-Planck operator.
+
+    Attributes
+    ----------
+    eigenvalue : float
+        lambda_1 < 0, 1/s; the survival probability decays as exp(lambda_1 t) at long times.
+    x : ndarray
+        Grid nodes, m_L/s.
+    p0, p1 : ndarray
+        Densities of the mode in y = 0 and y = 1 on the nodes, 1/(m_L/s); p0 is 0 for x <= 0.
+        Normalised: the integral of p0 + p1 over x is 1.
+    weights : ndarray
+        Control-volume widths (m_L/s), so that ``(p0 + p1) @ weights == 1``.
+    gap : float
+        Re(lambda_2) / lambda_1 (> 1), the separation from the next mode (nan unless asked for).
+    """
+
+    eigenvalue: float
+    x: np.ndarray
+    p0: np.ndarray
+    p1: np.ndarray
+    weights: np.ndarray
+    gap: float = math.nan
+
+    @property
+    def decay_time(self) -> float:
+        """1/|lambda_1|, s."""
+        return -1.0 / self.eigenvalue
+
+
+@dataclass(frozen=True)
+class OccupationResult(_Density):
+    """Time-averaged flow-rate distribution of trajectories from the start until absorption.
+
+    ``p0 + p1`` is the expected time spent per unit flow rate before the clog, divided by the
+    mean absorption time ``mean_time`` (s): the histogram of all sampled frames of an ensemble of
+    flows run until they clog (the final clog's own frames excluded only in the limit of an
+    instantaneous clog).
+    """
+
+    mean_time: float
+    x: np.ndarray
+    p0: np.ndarray
+    p1: np.ndarray
+    weights: np.ndarray
 
 
 def _check_reachable(params: LangevinParams) -> None:
@@ -437,10 +458,15 @@ def quasi_stationary(params: LangevinParams, *, n: int = 2000, grid: FPGrid | No
     elif method == "dense":
         import scipy.linalg as sla
 
-        vals, vecs = sla.eig(A.toarray())
+        M = A.toarray()
+        vals = sla.eigvals(M)
         order = np.argsort(-vals.real)
-        lam1, v = vals[order[0]], vecs[:, order[0]]
-        lam2 = vals[order[1]]
+        lam1, lam2 = vals[order[0]], vals[order[1]]
+        # the eigenvector by two steps of dense inverse iteration just beside lambda_1
+        shift = lam1.real * (1.0 + 1e-10) - 1e-300
+        lu_piv = sla.lu_factor(M - shift * np.eye(M.shape[0]))
+        v = sla.lu_solve(lu_piv, operator.grid.w[operator.node])
+        v = sla.lu_solve(lu_piv, v / np.abs(v).max())
     else:
         raise ParameterError(f"parameter 'method' must be 'sparse' or 'dense', got {method!r}")
     scale = float(np.max(np.abs(A.diagonal())))
@@ -466,3 +492,42 @@ def quasi_stationary(params: LangevinParams, *, n: int = 2000, grid: FPGrid | No
     p1[operator.node[~m0]] = v[~m0] / g.w[operator.node[~m0]]
     gap_ratio = float(lam2.real / lam1.real) if np.isfinite(lam2) else math.nan
     return QSDResult(eigenvalue=float(lam1.real), x=g.x.copy(), p0=p0, p1=p1, weights=g.w.copy(), gap=gap_ratio)
+
+
+def occupation_density(params: LangevinParams, *, n: int = 2000, y1_fraction=None,
+                       operator: FPOperator | None = None) -> OccupationResult:
+    """The time-averaged flow-rate distribution of trajectories started in steady flow (x = x0).
+
+    Solves A m = -m_start (the Green's function of the absorbed process): m is the expected time
+    spent in each cell before the clog.  The initial hidden mode is y = 1 with probability
+    ``y1_fraction`` (default r0/(r0 + r1 + r10), the flow-state balance at x0).
+
+    Examples
+    --------
+    >>> p = LangevinParams(x0=90.0, tau0=0.03, delta=2e4, eps=50.0, r0=2.0, r1=3.0)
+    >>> occ = occupation_density(p, n=600)
+    >>> round(float(occ.density @ occ.weights), 12), occ.mean_time > 0
+    (1.0, True)
+    """
+    _check_reachable(params)
+    if operator is None:
+        operator = assemble(params, make_grid(params, n, points=[params.x0]))
+    q1 = (params.r0 / (params.r0 + params.r1 + params.r10) if params.r0 > 0 else 0.0) if y1_fraction is None \
+        else real("y1_fraction", y1_fraction, nonnegative=True)
+    k0 = operator.grid.index(params.x0)
+    start = np.zeros(operator.size)
+    start[operator.state(k0, 0)] = 1.0 - q1
+    start[operator.state(k0, 1)] = q1
+    lu = _factor(operator.A, "occupation density")
+    m = -lu.solve(start)
+    if not np.all(np.isfinite(m)) or m.min() < -1e-9 * np.abs(m).max():
+        raise ConvergenceError("occupation density: the linear solve returned an invalid occupation; refine the grid")
+    m = np.clip(m, 0.0, None)
+    total = float(m.sum())
+    g = operator.grid
+    p0 = np.zeros(g.x.size)
+    p1 = np.zeros(g.x.size)
+    m0 = operator.y == 0
+    p0[operator.node[m0]] = m[m0] / g.w[operator.node[m0]] / total
+    p1[operator.node[~m0]] = m[~m0] / g.w[operator.node[~m0]] / total
+    return OccupationResult(mean_time=total, x=g.x.copy(), p0=p0, p1=p1, weights=g.w.copy())
