@@ -340,3 +340,118 @@ def test_rounded_corner():
     assert find_arch(pts[:, 0], pts[:, 1], np.ones(3), sharp, overlap_tol=0.05).status == "overlap"
     with pytest.raises(ParameterError, match="corner_radius"):
         Outlet(center=(0.0, 0.0), width=1.0, corner_radius=-1)
+
+
+# -- an independent check of "lowest": brute force over every spanning chain --------------------
+def _lattice_with_hole(rng, rows=4, cols=8, vacancy=0.25, width=2.2):
+    """Unit disks on a triangular lattice (spacing 1: neighbours touch) with random vacancies and a
+    hole of random height over the outlet: random planar contact networks with many chains."""
+    pts = []
+    for i in range(rows):
+        for j in range(cols):
+            u = -(cols - 1) / 2 + j + 0.5 * (i % 2)
+            v = 0.5 + i * S3 / 2
+            if abs(u) < width / 2 + 0.2 and v < 0.5 + rng.uniform(0, 2.6):
+                continue
+            if rng.random() < vacancy:
+                continue
+            pts.append((u, v))
+    return np.array(pts)
+
+
+def _min_area_chain(P, width, tol=0.05, cap=5000):
+    """Enumerate every spanning chain (simple path, left support -> right support, no interior grain
+    on a support) and return the one enclosing the least area with the outlet line."""
+    n = len(P)
+    h = width / 2
+    dist = np.hypot(*(P[:, None, :] - P[None, :, :]).transpose(2, 0, 1))
+    adj = [[j for j in range(n) if j != i and dist[i, j] <= (1 + tol)] for i in range(n)]
+
+    def foot(p, side):
+        return np.array([p[0], 0.0]) if side * (p[0] - side * h) >= 0 else np.array([side * h, 0.0])
+
+    def rests(p, side):
+        return np.hypot(*(p - foot(p, side))) <= (1 + tol) * 0.5
+
+    left = [i for i in range(n) if rests(P[i], -1)]
+    right = {i for i in range(n) if rests(P[i], 1)}
+    left_set = set(left)
+    best = [np.inf, None]
+    found = [0]
+
+    def area(path):
+        pts = np.vstack([foot(P[path[0]], -1), P[path], foot(P[path[-1]], 1)])
+        return 0.5 * np.sum((pts[1:, 0] - pts[:-1, 0]) * (pts[1:, 1] + pts[:-1, 1]))
+
+    def dfs(path, seen):
+        cur = path[-1]
+        if cur in right:
+            found[0] += 1
+            a = area(path)
+            if a < best[0]:
+                best[:] = [a, list(path)]
+            return
+        if found[0] > cap:
+            return
+        for b in adj[cur]:
+            if b not in seen and b not in left_set:
+                seen.add(b)
+                path.append(b)
+                dfs(path, seen)
+                path.pop()
+                seen.discard(b)
+
+    for s in left:
+        dfs([s], {s})
+    return best[1], found[0]
+
+
+def test_lowest_chain_is_the_least_area_chain_by_brute_force():
+    """On random planar contact networks the boundary walk returns exactly the spanning chain of
+    least area between chain and outlet line, found by enumerating all of them."""
+    rng = np.random.default_rng(20240)
+    o = Outlet(center=(0.0, 0.0), width=2.2, y_up=True)
+    n_arches = n_chains = 0
+    for _ in range(40):
+        P = _lattice_with_hole(rng)
+        expected, n_found = _min_area_chain(P, 2.2)
+        if n_found > 5000:
+            continue
+        arch = find_arch(P[:, 0], P[:, 1], np.ones(len(P)), o)
+        assert (arch.index.tolist() if arch.ok else None) == expected
+        assert arch.status in ("ok", "no_arch")
+        n_arches += arch.ok
+        n_chains += n_found
+    assert n_arches >= 8 and n_chains >= 1000  # the check was not vacuous
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("definition", ["contact", "mutual_stability"])
+def test_symmetries(seed, definition):
+    """Mirror image, change of unit, shift of origin and row order: the same arch, features mapped."""
+    snaps, _ = synthetic_snapshots(1, n_bulk=300, seed=seed, y_up=True)
+    x, y, d, p = (snaps[c].to_numpy() for c in ("x", "y", "diameter", "particle"))
+    o = Outlet(center=(0.0, 0.0), width=D_LAB, y_up=True)
+    ref = find_arch(x, y, d, o, particle=p, definition=definition)
+    f = ref.features()
+    mir = find_arch(-x, y, d, o, particle=p, definition=definition)
+    assert mir.status == ref.status
+    if not ref.ok:  # a synthetic arch with a defect has no mutually stable arch
+        assert definition == "mutual_stability"
+        return
+    assert mir.particles.tolist() == ref.particles.tolist()[::-1]
+    fm = mir.features()
+    np.testing.assert_allclose(fm["angles"], f["angles"][::-1], atol=1e-9)
+    assert fm["width"] == pytest.approx(f["width"]) and fm["asymmetry"] == pytest.approx(-f["asymmetry"])
+    s, shift = 0.1, np.array([37.0, -5.0])  # mm -> cm, moved origin
+    o2 = Outlet(center=tuple(shift), width=D_LAB * s, y_up=True)
+    perm = np.random.default_rng(seed).permutation(x.size)
+    sc = find_arch(x[perm] * s + shift[0], y[perm] * s + shift[1], d[perm] * s, o2, particle=p[perm],
+                   definition=definition)
+    assert sc.particles.tolist() == ref.particles.tolist()
+    fs = sc.features()
+    assert fs["width"] == pytest.approx(s * f["width"]) and fs["height"] == pytest.approx(s * f["height"])
+    np.testing.assert_allclose(fs["angles"], f["angles"], atol=1e-9)
+
+
+D_LAB = 3.86 * 8.6
