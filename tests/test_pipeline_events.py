@@ -196,6 +196,33 @@ def test_cli_analyze_and_stats(tmp_path, capsys):
     assert not (tmp_path / "x.parquet").exists()
 
 
+def test_string_ids_and_trackpy_store_through_the_cli(tmp_path, capsys):
+    rec = synthetic_recording(2, seed=13, n_static=2)
+    tr = rec.tracks.copy()
+    tr["particle"] = "g" + tr["particle"].astype(str)
+    ref = analyze_tracks(rec.tracks, rec.meta).events
+    pd.testing.assert_frame_equal(analyze_tracks(tr, rec.meta).events, ref)
+    # a short (censored) flow written frame by frame as trackpy.PandasHDFStore does (slow to write and
+    # read: one table per frame), read back in chunks of frames
+    rec = synthetic_recording(schedules=[[(0, 60)]], lead_in=0.1, tail=0.4, seed=13, n_static=2, frame_offset=500)
+    ref = analyze_tracks(rec.tracks, rec.meta).events.assign(flow_id=1)
+    one = rec.tracks.drop(columns="flow_id")
+    path = tmp_path / "tp.h5"
+    with pd.HDFStore(path, "w") as st:
+        for f, g in one.groupby("frame"):
+            st.put(f"Frame_{f}", g, format="table", track_times=False)
+    (tmp_path / "starts.csv").write_text(f"flow_id,start_frame\n0,{rec.starts[0]}\n")
+    cx, cy = rec.meta.outlet_center
+    rc = main(["analyze", str(path), "--outlet-center", str(cx), str(cy), "--outlet-width",
+               str(rec.meta.outlet_width), "--out", str(tmp_path / "ev.csv"), "--chunk-rows", "3000", "--by", "frame",
+               "--starts", str(tmp_path / "starts.csv"), "--no-progress"])
+    assert rc == 0, capsys.readouterr().err
+    got = pd.read_csv(tmp_path / "ev.csv")
+    want = ref[ref.flow_id == 1]
+    np.testing.assert_allclose(got["duration"].to_numpy(), want["duration"].to_numpy())
+    np.testing.assert_allclose(got["mass"].to_numpy(), want["mass"].to_numpy(), atol=1e-9)
+
+
 def test_fig2_and_fig1b(noisy):
     from hopperflow.plots.fig1 import fig1b
     from hopperflow.plots.fig2 import fig2

@@ -314,8 +314,8 @@ def fokker_planck_fit(mass: pd.DataFrame, events: pd.DataFrame, fps: float, *, b
 
     Uses :func:`hopperflow.fit.histograms.fit_flow_rate_histograms` (``kind='qsd'``: the
     quasi-stationary eigenfunction, as in the paper; ``'occupation'``: the occupation density of
-    trajectories until the clog).  ``r1_over_r0`` defaults to (1 - p)/p of the four-state fit
-    (Eq. 3 read backwards, p = r1/(r0 + r1) gives r1/r0 = p/(1 - p)).
+    trajectories until the clog).  ``r1_over_r0`` defaults to p/(1 - p) with p from the
+    four-state fit (the fast-switching relation p = r1/(r0 + r1)).
 
     Returns
     -------
