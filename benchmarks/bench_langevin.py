@@ -102,6 +102,20 @@ def sensitivity(params, n_flows):
                           f"<T>={s['mean_clog_time']:.3f} s")
 
 
+def memory(params, n_flows):
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    t = time.perf_counter()
+    r = simulate(params, n_flows, seed=9)
+    el = time.perf_counter() - t
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rows = len(r.events)
+    table = r.events.memory_usage(deep=False).sum() / 2**20
+    print(f"== memory, {n_flows} flows events only: {el:.1f} s, {rows} rows, table {table:.0f} MiB, "
+          f"peak RSS {peak:.0f} MiB (before {before:.0f} MiB); per flow {table * 2**20 / n_flows:.0f} B ==")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--flows", type=int, default=42000)
@@ -109,12 +123,17 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--convergence", action="store_true")
     ap.add_argument("--sensitivity", action="store_true")
+    ap.add_argument("--memory", type=int, default=0, help="also run this many flows and report peak memory")
+    ap.add_argument("--skip-timing", action="store_true")
     args = ap.parse_args()
     params = demo_params()
     print(f"parameters: {params.to_dict()}  (numba threads available: {numba.config.NUMBA_NUM_THREADS})")
     ref_dt = params.tau0 / 80 if args.ref_dt is None else args.ref_dt
-    numpy_rate = time_to_solution(params, args.flows, ref_dt, args.threads)
-    steps_per_second(params, numpy_rate)
+    if not args.skip_timing:
+        numpy_rate = time_to_solution(params, args.flows, ref_dt, args.threads)
+        steps_per_second(params, numpy_rate)
+    if args.memory:
+        memory(params, args.memory)
     if args.convergence:
         convergence(params, 20000)
     if args.sensitivity:

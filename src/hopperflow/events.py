@@ -299,7 +299,7 @@ def _events_from_arrays(gid0, nseg, o_start, o_len, o_mass, cens, fps, *, extra=
     last = np.ones(rows_flow.size, bool)
     last[:-1] = rows_flow[1:] != rows_flow[:-1]
     censored = last & np.asarray(cens, bool)[rows_flow]
-    kind = np.where(seg % 2 == 0, "flow", "pause").astype(object)
+    kind = np.array(KINDS, dtype=object)[seg % 2]  # two shared str objects, not one per row
     return pd.DataFrame({
         "flow_id": ids,
         "segment": seg.astype(np.int64),

@@ -380,7 +380,7 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
 def simulate_reference(params: LangevinParams, n_flows: int, *, seed, dt: float, fps: float = 130.0,
                        t_max: float = 600.0, w_zero: float = DEFAULT_W_ZERO,
                        min_pause: float = DEFAULT_MIN_PAUSE, end_quiet: float = DEFAULT_END_QUIET,
-                       min_flow_mass: float = DEFAULT_MIN_FLOW_MASS, batch: int = 2048,
+                       min_flow_mass: float = DEFAULT_MIN_FLOW_MASS, batch: int = 8192,
                        return_steps: bool = False):
     """Plain vectorised numpy Euler-Maruyama simulation of the same model (reference).
 
@@ -433,11 +433,14 @@ def simulate_reference(params: LangevinParams, n_flows: int, *, seed, dt: float,
     pad = seg["l_end"] + 8
     all_series = []
     steps = 0
+    const_psi = params.psi == "constant"
+    c_f = 1.0 / (tau0 * x0 * x0)
+    r0u, r1u, r10 = params.r0 / x0, params.r1 / x0, params.r10
     for lo in range(0, n_flows, batch):
         n = min(batch, n_flows - lo)
         g0 = params.r0
         g1 = params.r10 + params.r1
-        y = (rng.random(n) * (g0 + g1) < g0).astype(np.int8) if g0 > 0 else np.zeros(n, np.int8)
+        y = (rng.random(n) * (g0 + g1) < g0) if g0 > 0 else np.zeros(n, bool)
         x = np.full(n, x0)
         m = np.zeros(n)
         ids = np.arange(n)
@@ -449,14 +452,14 @@ def simulate_reference(params: LangevinParams, n_flows: int, *, seed, dt: float,
                 break
             for _ in range(n_sub):
                 xp = np.maximum(x, 0.0)
-                f = -(x * x) * (x - x0) * params.psi_of(x) / (tau0 * x0 * x0)
+                f = (x * x) * (x0 - x) * (c_f if const_psi else c_f * params.psi_of(x))
                 v = b * xp + eps * y
-                xn = x + f * h + np.sqrt(2.0 * v * h) * rng.standard_normal(x.size)
-                m += 0.5 * (x + xn) * h
-                rate = np.where(y == 0, params.r0 * xp / x0, params.r10 + params.r1 * xp / x0)
-                rate = np.where(x > 0, rate, 0.0)
-                flip = rng.random(x.size) < -np.expm1(-rate * h)
-                y = np.where(flip, 1 - y, y).astype(np.int8)
+                xn = x + f * h + np.sqrt(2.0 * h * v) * rng.standard_normal(x.size)
+                m += 0.5 * h * (x + xn)
+                # rate out of the current mode: r0 x/x0 in y = 0, r10 + r1 x/x0 in y = 1 (x > 0)
+                rate = np.where(y == 0, r0u, r1u) * xp + np.where(x > 0, r10 * y, 0.0)
+                flip = rng.random(x.size) < -np.expm1(-h * rate)
+                y = y ^ flip
                 x = xn
                 steps += x.size
                 dead = (y == 0) & (x <= 0.0)
