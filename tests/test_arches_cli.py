@@ -32,7 +32,8 @@ def test_arches_command(snapfile, capsys):
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["events"] == 120 and summary["status"] == {"ok": 120}
-    assert summary["pause_vs_clog"]["width"]["difference"] < 0
+    assert summary["clog_minus_pause"]["width"]["difference"] < 0
+    assert summary["means"]["pause"]["n"] + summary["means"]["clog"]["n"] == 120
     t = pd.read_parquet(out)
     for c in ("event_id", "n_grains", "width", "height", "angle_min", "angle_std", "arch_particles", "status"):
         assert c in t.columns

@@ -97,11 +97,15 @@ def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_ang
     status = {k: int(v) for k, v in table["status"].value_counts().items()}
     summary = {"events": int(table["event_id"].nunique()), "rows": int(len(table)), "status": status,
                "out": str(out_path)}
-    labelled = table[(table["status"] == "ok") & table["outcome"].isin(["pause", "clog"])]
-    if len(labelled):
-        con = contrast_features(table, features=("n_grains", "width", "height", "angle_min", "angle_std"))
-        summary["pause_vs_clog"] = {r.feature: {"mean_pause": r.mean_pause, "mean_clog": r.mean_clog,
-                                                "difference": r.difference, "se": r.se} for r in con.itertuples()}
+    ok = table[table["status"] == "ok"]
+    labelled = ok[ok["outcome"].isin(["pause", "clog"])]
+    feats = ["n_grains", "width", "height", "angle_min", "angle_std"]
+    groups = {str(k): g for k, g in ok.assign(_o=ok["outcome"].fillna("unknown")).groupby("_o")}
+    summary["means"] = {k: {f: float(g[f].mean()) for f in feats} | {"n": int(len(g))} for k, g in groups.items()}
+    if labelled["outcome"].nunique() == 2:
+        con = contrast_features(table, features=feats)
+        summary["clog_minus_pause"] = {r.feature: {"difference": r.difference, "se": r.se, "p_value": r.p_value}
+                                       for r in con.itertuples()}
     if plots_dir is not None:
         from ..plots.fig4 import fig4
 
@@ -117,9 +121,12 @@ def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_ang
         return
     rows = [("events", summary["events"], ""), ("rows", summary["rows"], "")]
     rows += [(f"status {k}", v, "") for k, v in status.items()]
-    for feat, r in summary.get("pause_vs_clog", {}).items():
-        rows.append((f"{feat} pause/clog", f"{r['mean_pause']:.4g} / {r['mean_clog']:.4g} (diff {r['difference']:+.3g}"
-                     f" +- {r['se']:.2g})", ""))
+    for k, m in summary["means"].items():
+        rows.append((f"{k} arches", m["n"], ""))
+        for f in feats:
+            rows.append((f"  mean {f}", m[f], ""))
+    for f, r in summary.get("clog_minus_pause", {}).items():
+        rows.append((f"clog - pause {f}", f"{r['difference']:+.4g} +- {r['se']:.2g} (p = {r['p_value']:.2g})", ""))
     echo_table(rows)
     click.echo(f"arch table written to {out_path}")
     bad = {k: v for k, v in status.items() if k != "ok"}
