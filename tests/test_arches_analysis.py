@@ -210,3 +210,17 @@ def test_classifier_guards(labelled):
         ClogPredictor().fit(table[table["outcome"] == "clog"])
     with pytest.raises(AttributeError, match="fit"):
         ClogPredictor().weights
+
+
+def test_empty_and_unlabelled_tables():
+    empty = find_arches(synthetic_snapshots(1, seed=1)[0].iloc[0:0], Outlet(center=(0.0, 0.0), width=D))
+    assert len(empty) == 0 and list(empty.columns) == list(ARCH_COLUMNS)
+    snaps, _ = synthetic_snapshots(6, seed=3)
+    table = find_arches(snaps.drop(columns=["outcome", "pause_duration"]), Outlet(center=(0.0, 0.0), width=D))
+    assert (table["status"] == "ok").all() and table["outcome"].isna().all()
+    m = ArchDensityMap().compute(table)
+    assert m.n_pause == 0 and m.n_clog == 0 and np.isnan(m.difference).all()
+    c = compare_features(table)
+    assert (c["n"] == 0).all() and c["mean"].isna().all()
+    with pytest.raises(ParameterError, match="0 pauses and 0 clogs"):
+        evaluate_classifiers(table, n_bootstrap=100)

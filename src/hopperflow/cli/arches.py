@@ -175,7 +175,9 @@ def predict_clog(arches, train_path, features, folds, bootstrap, seed, out_path,
         reports = evaluate_classifiers(table, features=feats, n_splits=folds, n_bootstrap=bootstrap, seed=seed)
         logi = reports["logistic"]
         out = logi.scores.copy()
-        out["p_clog"] = 1.0 / (1.0 + np.exp(-out["score"].to_numpy()))
+        from scipy.special import expit
+
+        out["p_clog"] = expit(out["score"].to_numpy())  # the logistic model's score is the log-odds
         out["svm_score"] = reports["svm"].scores["score"].to_numpy()
         summary = {"mode": "cross-validate", "n_pause": logi.n_pause, "n_clog": logi.n_clog,
                    "confidence": logi.confidence,
