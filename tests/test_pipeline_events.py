@@ -72,6 +72,25 @@ def test_given_starts_and_quiet_flow():
     assert res.mass[res.mass.flow_id == 1]["frame"].iloc[0] == rec.starts[1]
 
 
+def test_recording_without_flow_id_is_cut_into_flows():
+    """Two flows in one recording, separated by 6.9 s of quiet: cut at the first motion after it."""
+    rec = synthetic_recording(schedules=[[(0, 100), (200, 300), (1200, 1300)]], seed=3, n_static=3, jitter=0.03)
+    tr = rec.tracks.drop(columns="flow_id")
+    res = analyze_tracks(tr, rec.meta)
+    ev = res.events
+    assert ev.groupby("flow_id").size().tolist() == [3, 1]
+    d = np.round(ev["duration"].to_numpy() * 130)
+    assert np.abs(d - [100, 100, 100, 100]).max() <= 3
+    st = res.mass.groupby("flow_id")["frame"].first().to_numpy()
+    assert np.abs(st - (rec.starts[0] + np.array([0, 1200]))).max() <= 1
+    assert any("holds 2 flows" in n for n in res.report.notes)
+    # the same cut from given start frames, and no cut when asked not to
+    given = analyze_tracks(tr, rec.meta, starts={0: [rec.starts[0], rec.starts[0] + 1200]}).events
+    pd.testing.assert_frame_equal(given, ev, atol=1e-9)
+    with pytest.warns(PipelineWarning, match=rf"flow 0: grains flow again from frame {rec.starts[0] + 1200}"):
+        assert analyze_tracks(tr, rec.meta, split=False).events["flow_id"].nunique() == 1
+
+
 def test_first_motion_after_quiet_period():
     m = np.r_[np.full(40, 3.0), 3.0 + 0.4 * np.arange(1, 60)]
     assert first_motion(m, 130.0) == 39

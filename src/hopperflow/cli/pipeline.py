@@ -19,7 +19,10 @@ def _read_starts(path):
         raise SchemaError(f"{path}: missing column 'start_frame' (a starts file has flow_id, start_frame)")
     if "flow_id" not in df.columns:
         df["flow_id"] = 0
-    return {int(f): int(s) for f, s in zip(df["flow_id"], df["start_frame"])}
+    out: dict = {}
+    for f, s in zip(df["flow_id"], df["start_frame"]):
+        out.setdefault(int(f), []).append(int(s))
+    return {f: (v[0] if len(v) == 1 else v) for f, v in out.items()}
 
 
 @click.command("analyze")
@@ -41,11 +44,14 @@ def _read_starts(path):
               help="With --chunk-rows: chunks of whole flows, or of frame ranges.")
 @click.option("--w-zero", type=float, default=None, help="Zero-flow threshold, m_L/s (default: segment's).")
 @click.option("--min-pause", type=float, default=None, help="Shortest pause, s (default: segment's).")
+@click.option("--split/--no-split", default=None,
+              help="Cut each recording (flow_id, or the whole file without it) into flows at 5 s quiet periods "
+                   "or at the --starts frames (default: split when there is no flow_id column).")
 @click.option("--strict", is_flag=True, help="Stop at the first bad row instead of skipping its flow.")
 @click.option("--json", "as_json", is_flag=True, help="Print the run report as JSON.")
 @click.option("--progress/--no-progress", default=True, help="Progress bar on chunked reads.")
 def analyze(tracks, fps, outlet_center, outlet_width, out, mass_out, y_up, pixel_scale, diameters, starts, key,
-            chunk_rows, by, w_zero, min_pause, strict, as_json, progress):
+            chunk_rows, by, w_zero, min_pause, split, strict, as_json, progress):
     """Tracked grains -> ejected mass M(t) -> flows, pauses and clogs (event table)."""
     from .. import events as E
     from ..io.events import write_events
@@ -68,7 +74,7 @@ def analyze(tracks, fps, outlet_center, outlet_width, out, mass_out, y_up, pixel
                              w_zero=E.DEFAULT_W_ZERO if w_zero is None else w_zero,
                              min_pause=E.DEFAULT_MIN_PAUSE if min_pause is None else min_pause,
                              keep_mass=mass_out is not None, on_error="raise" if strict else "skip",
-                             progress=progress and chunk_rows is not None)
+                             progress=progress and chunk_rows is not None, split=split)
     for w in caught:
         if issubclass(w.category, PipelineWarning):
             click.echo(f"warning: {w.message}", err=True)

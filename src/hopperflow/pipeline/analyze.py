@@ -18,7 +18,7 @@ from .mass import MassAccumulator, _TrackOrderError, _assemble, _empty_mass, _py
 from .meta import TrackMetadata
 from .report import PipelineReport
 
-__all__ = ["first_motion", "trim_to_starts", "mass_to_events", "analyze_tracks", "Analysis"]
+__all__ = ["first_motion", "trim_to_starts", "split_recordings", "mass_to_events", "analyze_tracks", "Analysis"]
 
 logger = logging.getLogger(__name__)
 
@@ -133,7 +133,11 @@ def trim_to_starts(mass: pd.DataFrame, fps: float, *, starts: dict | None = None
     for s, e in zip(s_all, e_all):
         flow = _py(fid[s])
         if starts is not None and flow in starts:
-            k = int(starts[flow]) - int(frames[s])
+            given = np.atleast_1d(starts[flow])
+            if given.size != 1:
+                raise ParameterError(f"parameter 'starts': flow {flow} has {given.size} start frames; cut "
+                                     "recordings with several flows with split=True (--split)")
+            k = int(given[0]) - int(frames[s])
             if not 0 <= k < e - s:
                 if flow in report.flows_analysed:
                     report.flows_analysed.remove(flow)
@@ -150,6 +154,136 @@ def trim_to_starts(mass: pd.DataFrame, fps: float, *, starts: dict | None = None
                 continue
         fr = frames[s + k:e]
         pieces.append((flow, fr, m[s + k:e] - m[s + k]))
+    return _assemble(pieces, fps)
+
+
+def _zero_runs(zero: np.ndarray, min_len: int):
+    """(start, end) of runs of True at least ``min_len`` long (end exclusive)."""
+    d = np.diff(np.r_[0, zero.astype(np.int8), 0])
+    a = np.flatnonzero(d == 1)
+    b = np.flatnonzero(d == -1)
+    keep = (b - a) >= min_len
+    return a[keep], b[keep]
+
+
+def _propose_starts(m: np.ndarray, fps: float, w_zero: float, l_end: int, tol: float) -> list[int]:
+    """Starts of the flows of one recording: the first motion, then the first motion after every
+    zero-flow run that lasts ``l_end`` frames (the flow is over there)."""
+    k = first_motion(m, fps, w_zero=w_zero, tol=tol)
+    if k is None:
+        return []
+    w = _events.flow_rate(m, fps)
+    zero = ~(w >= w_zero)  # NaN (the last two frames) counts as no flow
+    a, b = _zero_runs(zero, l_end)
+    ks = [k]
+    for ar in a:
+        if ar <= ks[-1] + 2:
+            continue
+        nxt = first_motion(m, fps, w_zero=w_zero, tol=tol, search_from=int(ar) + l_end - 1)
+        if nxt is None:
+            break
+        if nxt > ks[-1]:
+            ks.append(nxt)
+    return ks
+
+
+def split_recordings(mass: pd.DataFrame, fps: float, *, starts: dict | None = None,
+                     w_zero: float = _events.DEFAULT_W_ZERO, min_pause: float = _events.DEFAULT_MIN_PAUSE,
+                     end_quiet: float = _events.DEFAULT_END_QUIET, tol: float = DEFAULT_START_TOL,
+                     report: PipelineReport | None = None, source: str = "tracks") -> pd.DataFrame:
+    """Cut recordings that hold several flows into one mass series per flow.
+
+    A flow is over once no mass passes for ``end_quiet`` s (the segmentation's rule); the next flow
+    starts at the first motion after that (:func:`first_motion`), or at the given start frames.
+    Every cut is checked with :func:`hopperflow.events.segment`: a piece in which motion follows
+    its flow's end is cut again there, so no flow is lost.
+
+    Parameters
+    ----------
+    mass : pandas.DataFrame
+        ``flow_id, frame, t, mass``; each ``flow_id`` is one recording.
+    fps : float
+        Frame rate, 1/s.
+    starts : dict, optional
+        ``recording id -> start frame or list of start frames``; a recording with given starts is
+        cut exactly there (flow i runs from start i to start i+1 - 1).
+    w_zero, min_pause, end_quiet, tol
+        Segmentation and start-detection settings (m_L/s, s, s, m_L).
+    report : PipelineReport, optional
+        Gets a note per recording cut into several flows, and the recordings without motion.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Mass series with new flow ids 0, 1, 2, ... in the order of the recordings and their flows;
+        t and M start at 0 at each flow's start.
+
+    Examples
+    --------
+    >>> w = np.r_[np.zeros(20), np.full(100, 60.0), np.zeros(800), np.full(50, 60.0), np.zeros(700)]
+    >>> m = np.r_[0.0, np.cumsum(w)[:-1] / 130]
+    >>> ms = pd.DataFrame({"flow_id": 0, "frame": np.arange(m.size), "t": 0.0, "mass": m})
+    >>> out = split_recordings(ms, 130.0)
+    >>> out.groupby("flow_id")["frame"].first().tolist()
+    [20, 920]
+    """
+    report = PipelineReport(source=source) if report is None else report
+    seg = _events._segment_settings(fps, w_zero, min_pause, end_quiet)
+    l_end = seg["l_end"]
+    if len(mass) == 0:
+        return mass
+    fid = mass["flow_id"].to_numpy()
+    frames = mass["frame"].to_numpy()
+    mm = mass["mass"].to_numpy(float)
+    brk = np.flatnonzero(fid[1:] != fid[:-1]) + 1
+    pieces = []
+    for s, e in zip(np.r_[0, brk], np.r_[brk, len(fid)]):
+        rec_id = _py(fid[s])
+        m = mm[s:e]
+        given = None if starts is None else starts.get(rec_id)
+        if given is not None:
+            given = sorted(int(g) for g in np.atleast_1d(given))
+            ks = [g - int(frames[s]) for g in given]
+            bad = [g for g, k in zip(given, ks) if not 0 <= k < e - s]
+            if bad:
+                report.note(f"{source}: recording {rec_id}: start frame(s) {bad} outside its frames "
+                            f"{frames[s]}..{frames[e - 1]} ignored", warn=True)
+            ks = [k for k in ks if 0 <= k < e - s]
+        else:
+            ks = _propose_starts(m, fps, w_zero, l_end, tol)
+        if not ks:
+            if rec_id in report.flows_analysed:
+                report.flows_analysed.remove(rec_id)
+            report.skip(rec_id, f"{source}: recording {rec_id}: no motion found (W never reaches "
+                        f"w_zero={w_zero:g} m_L/s); give its start frames or check the outlet position")
+            continue
+        if given is None:
+            for _ in range(50):  # verify each cut with the segmentation itself
+                bounds = ks + [e - s]
+                offs = np.r_[0, np.cumsum(np.diff(bounds))].astype(np.int64)
+                parts = np.concatenate([m[bounds[i]:bounds[i + 1]] - m[bounds[i]] for i in range(len(ks))])
+                ev = _events.segment(parts, offsets=offs, fps=fps, w_zero=w_zero, min_pause=min_pause,
+                                     end_quiet=end_quiet, source=source)
+                extra = []
+                for i, g in ev.groupby("flow_id", sort=True):
+                    if g["censored"].iloc[-1]:
+                        continue
+                    last = g[g["kind"] == "flow"].iloc[-1]
+                    over = bounds[i] + int(round((last["start"] + last["duration"]) * fps)) + l_end
+                    if over < bounds[i + 1] - 2:
+                        k = first_motion(m[:bounds[i + 1]], fps, w_zero=w_zero, tol=tol, search_from=over - 1)
+                        if k is not None and k > bounds[i]:
+                            extra.append(k)
+                if not extra:
+                    break
+                ks = sorted(set(ks) | set(extra))
+        if len(ks) > 1:
+            report.note(f"{source}: recording {rec_id} holds {len(ks)} flows (cut at frames "
+                        f"{', '.join(str(int(frames[s + k])) for k in ks[:8])}{', ...' if len(ks) > 8 else ''})")
+        bounds = ks + [e - s]
+        for i in range(len(ks)):
+            a, b = bounds[i], bounds[i + 1]
+            pieces.append((len(pieces), frames[s + a:s + b], m[a:b] - m[a]))
     return _assemble(pieces, fps)
 
 
@@ -209,7 +343,8 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
                    w_zero: float = _events.DEFAULT_W_ZERO, min_pause: float = _events.DEFAULT_MIN_PAUSE,
                    end_quiet: float = _events.DEFAULT_END_QUIET, start_tol: float = DEFAULT_START_TOL,
                    link_distance: float | None = None, link_max_gap: int = 10, max_missing_frames: int = 5,
-                   keep_mass: bool = True, on_error: str = "skip", progress: bool = False) -> Analysis:
+                   keep_mass: bool = True, on_error: str = "skip", progress: bool = False,
+                   split: bool | None = None) -> Analysis:
     """The whole pipeline: tracks -> M(t) per flow -> start of each flow -> events.
 
     Parameters
@@ -219,7 +354,8 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
     meta : TrackMetadata
         Frame rate, length unit, outlet and grain classes.
     starts : dict, optional
-        ``flow_id -> start frame``; flows without an entry start at their first motion.
+        ``flow_id -> start frame``; flows without an entry start at their first motion.  With
+        ``split``, a list of start frames per recording cuts it there.
     columns, key
         Column mapping and HDF5 key (see :func:`hopperflow.io.tracks.read_tracks`).
     chunk_rows : int, optional
@@ -239,6 +375,10 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
         What a flow with bad rows does (see :func:`hopperflow.io.tracks.validate_tracks`).
     progress : bool
         Show a progress bar over chunks.
+    split : bool, optional
+        Treat each ``flow_id`` (or the whole file, without that column) as a recording that may
+        hold several flows and cut it (:func:`split_recordings`); new flow ids are 0, 1, 2, ...
+        Default: split when the tracks have no ``flow_id`` column.
 
     Returns
     -------
@@ -256,8 +396,10 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
     source = str(tracks) if not isinstance(tracks, pd.DataFrame) else "tracks"
     report = PipelineReport(source=source)
     kw = dict(link_distance=link_distance, link_max_gap=link_max_gap)
+    has_flow_id = None
     if isinstance(tracks, pd.DataFrame) or chunk_rows is None:
         df = tracks if isinstance(tracks, pd.DataFrame) else read_tracks(tracks, columns=columns, key=key)
+        has_flow_id = "flow_id" in df.columns or (columns or {}).get("flow_id") in df.columns
         canon = validate_tracks(df, meta, source=source, on_error=on_error, report=report)
         mass = ejected_mass(canon, meta, source=source, max_missing_frames=max_missing_frames, report=report, **kw)
         report.n_rows = len(df)
@@ -281,15 +423,53 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
                                 on_error=on_error, max_missing_frames=max_missing_frames, progress=progress, **kw)
     else:
         raise ParameterError(f"parameter 'by' must be 'flow' or 'frame', got {by!r}")
-    mass = trim_to_starts(mass, meta.fps, starts=starts, w_zero=w_zero, tol=start_tol, report=report, source=source)
+    if split is None:
+        if has_flow_id is None:
+            head = next(iter(iter_tracks(tracks, by="frame", chunk_rows=1, columns=columns, key=key)), None)
+            has_flow_id = head is not None and "flow_id" in head.columns
+        split = not has_flow_id
+    if split:
+        mass = split_recordings(mass, meta.fps, starts=starts, w_zero=w_zero, min_pause=min_pause,
+                                end_quiet=end_quiet, tol=start_tol, report=report, source=source)
+        report.flows_analysed = sorted(set(mass["flow_id"].tolist())) if len(mass) else []
+    else:
+        mass = trim_to_starts(mass, meta.fps, starts=starts, w_zero=w_zero, tol=start_tol, report=report,
+                              source=source)
     if len(mass) == 0:
         reasons = "; ".join(list(report.skipped.values())[:3])
         raise _no_flow_error(source, reasons)
     ev = mass_to_events(mass, fps=meta.fps, w_zero=w_zero, min_pause=min_pause, end_quiet=end_quiet,
                         outlet_width=round(meta.outlet_width_dl, 4), source=source)
+    if not split:
+        _warn_motion_after_clog(mass, ev, meta.fps, w_zero=w_zero, end_quiet=end_quiet, tol=start_tol,
+                                report=report, source=source)
     settings = {"w_zero": w_zero, "min_pause": min_pause, "end_quiet": end_quiet, "start_tol": start_tol,
                 "fps": meta.fps, "outlet_width_dl": meta.outlet_width_dl}
     return Analysis(events=ev, mass=mass if keep_mass else None, report=report, meta=meta, settings=settings)
+
+
+def _warn_motion_after_clog(mass, ev, fps, *, w_zero, end_quiet, tol, report, source):
+    """Warn about flows whose series moves again after the flow is over (an uncut recording)."""
+    l_end = int(np.ceil(end_quiet * fps - 1e-9))
+    fl = ev[(ev["kind"] == "flow")]
+    cens = ev.groupby("flow_id")["censored"].any()
+    last = fl.groupby("flow_id").last()
+    ends = ((last["start"] + last["duration"]) * fps).round().astype(np.int64) + l_end
+    fid = mass["flow_id"].to_numpy()
+    brk = np.flatnonzero(fid[1:] != fid[:-1]) + 1
+    m = mass["mass"].to_numpy()
+    for s, e in zip(np.r_[0, brk], np.r_[brk, len(fid)]):
+        f = _py(fid[s])
+        if f not in ends.index or cens.get(f, False):
+            continue
+        over = s + int(ends[f])
+        if over < e - 2:
+            k = first_motion(m[s:e], fps, w_zero=w_zero, tol=tol, search_from=int(ends[f]) - 1)
+            if k is not None:
+                frame = int(mass["frame"].iloc[s + k])
+                report.note(f"{source}: flow {f}: grains flow again from frame {frame}, after the flow was over "
+                            f"(no mass for {end_quiet:g} s); that motion is not analysed: cut the recording with "
+                            "split=True (--split) or give flow_id", warn=True)
 
 
 def _no_flow_error(source, reasons):
