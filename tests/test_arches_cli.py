@@ -38,7 +38,7 @@ def test_arches_command(snapfile, capsys):
     for c in ("event_id", "n_grains", "width", "height", "angle_min", "angle_std", "arch_particles", "status"):
         assert c in t.columns
     assert [list(p) for p in t["arch_particles"]] == [list(p) for p in truth["arch_particles"]]
-    assert {p.name for p in (d / "plots").iterdir()} == {"fig4b.png", "fig4c.png", "fig4d.png"}
+    assert {p.name for p in (d / "plots").iterdir()} == {"fig4b.png", "fig4b_densities.png", "fig4c.png", "fig4d.png"}
 
 
 def test_arches_command_y_up_and_meta(snapfile, tmp_path, capsys):
@@ -97,6 +97,12 @@ def test_predict_clog_command(snapfile, tmp_path, capsys):
     assert len(p) == 40 and p["p_clog"].between(0, 1).all()
     rc = main(["predict-clog", str(d / "snaps.csv")])
     assert rc == 2 and "run `hopperflow arches`" in capsys.readouterr().err
+    # a snapshot table with the outlet: its first frames' arches are found, then predicted
+    new.to_csv(tmp_path / "new_snaps.csv", index=False)
+    rc = main(["predict-clog", str(tmp_path / "new_snaps.csv"), "--train", str(arches), "--outlet-center", "640",
+               "480", "--outlet-width", str(D), "--out", str(tmp_path / "p2.csv")])
+    assert rc == 0
+    np.testing.assert_allclose(pd.read_csv(tmp_path / "p2.csv")["p_clog"], p["p_clog"])
 
 
 def test_fig4_returns_figures():

@@ -75,7 +75,7 @@ def _outlet_from(meta_path, center, width, y_up, wall_angle, corner_radius=None)
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), required=True,
               help="Arch table to write (.parquet, or .csv with lists as JSON).")
 @click.option("--plots", "plots_dir", type=click.Path(file_okay=False), default=None,
-              help="Write Fig. 4(b)-(d) as fig4b.png, fig4c.png, fig4d.png into DIR.")
+              help="Write Fig. 4(b)-(d) as fig4b.png (+ fig4b_densities.png), fig4c.png, fig4d.png into DIR.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object.")
 def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_angle, corner_radius, definition, contact_tol,
                overlap_tol, search_radius, frame, events_path, key, out_path, plots_dir, as_json):
@@ -145,13 +145,22 @@ def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_ang
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the folds and the bootstrap.")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), default=None,
               help="Write per-event probabilities of a permanent clog (.parquet or .csv).")
+@click.option("--outlet-center", nargs=2, type=float, default=None, metavar="X Y",
+              help="With a snapshot table as ARCHES: outlet centre (its arches are found first, first frame).")
+@click.option("--outlet-width", type=float, default=None, metavar="D", help="With a snapshot table: outlet width.")
+@click.option("--meta", "meta_path", type=click.Path(dir_okay=False), default=None,
+              help="With a snapshot table: meta.json of a virtual-hopper run for the outlet.")
+@click.option("--y-up", is_flag=True, help="With a snapshot table: coordinates have y up.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def predict_clog(arches, train_path, features, folds, bootstrap, seed, out_path, as_json):
+def predict_clog(arches, train_path, features, folds, bootstrap, seed, out_path, outlet_center, outlet_width,
+                 meta_path, y_up, as_json):
     """Probability that each stop in ARCHES (an arch table) is a permanent clog, from its arch.
 
     With --train, a logistic regression fitted on TRAIN predicts ARCHES (the early warning).
     Without, ARCHES (with known outcomes) is cross-validated: ROC AUC with a confidence interval
-    and the weights, for a logistic regression and a linear SVM.
+    and the weights, for a logistic regression and a linear SVM.  ARCHES may also be a snapshot
+    table when the outlet is given (--outlet-center/--outlet-width or --meta): the arch in each
+    stop's first frame is found first.
     """
     import pandas as pd
 
@@ -160,7 +169,14 @@ def predict_clog(arches, train_path, features, folds, bootstrap, seed, out_path,
     from ..io._atomic import atomic_path
 
     feats = DEFAULT_FEATURES if features is None else tuple(f.strip() for f in features.split(",") if f.strip())
-    table = read_arch_table(arches)
+    if outlet_center is not None or outlet_width is not None or meta_path is not None:
+        from ..arches.table import find_arches
+        from ..io.snapshots import read_snapshots
+
+        outlet = _outlet_from(meta_path, outlet_center, outlet_width, y_up, 0.0)
+        table = find_arches(read_snapshots(arches), outlet, frame="first", source=str(arches), validate=False)
+    else:
+        table = read_arch_table(arches)
     summary: dict = {}
     if train_path is not None:
         model = ClogPredictor(features=feats).fit(read_arch_table(train_path))

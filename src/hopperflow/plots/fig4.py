@@ -13,7 +13,7 @@ from ..arches.compare import compare_features
 from ..arches.density import ArchDensityMap
 from ..errors import SchemaError
 
-__all__ = ["plot_density_difference", "plot_feature_panels", "fig4_angles", "fig4_size", "fig4"]
+__all__ = ["plot_density_difference", "plot_densities", "plot_feature_panels", "fig4_angles", "fig4_size", "fig4"]
 
 _LABELS = {
     "angle_min": r"min $\theta$ (deg)",
@@ -46,6 +46,23 @@ def plot_density_difference(density: ArchDensityMap, *, ax=None) -> Figure:
     density.plot(ax=ax, which="difference")
     ax.set_title(f"clog $-$ pause ({density.n_clog} clogs, {density.n_pause} pauses)")
     return ax.figure
+
+
+def plot_densities(density: ArchDensityMap) -> Figure:
+    """The pause density, the clog density and their difference (clog minus pause), side by side.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig = Figure(figsize=(13.0, 3.2), layout="constrained")
+    axes = fig.subplots(1, 3)
+    for ax, which in zip(axes, ("pause", "clog", "difference")):
+        density.plot(ax=ax, which=which)
+    axes[0].set_title(f"pauses (n={density.n_pause})")
+    axes[1].set_title(f"clogs (n={density.n_clog})")
+    axes[2].set_title("clog $-$ pause")
+    return fig
 
 
 def plot_feature_panels(comparison: pd.DataFrame, features, *, unit: str = "") -> Figure:
@@ -127,7 +144,8 @@ def fig4(arches: pd.DataFrame, *, pause_bins=4, density: ArchDensityMap | None =
     Returns
     -------
     dict
-        ``{'fig4b': Figure, 'fig4c': Figure, 'fig4d': Figure}``.
+        ``{'fig4b': Figure, 'fig4b_densities': Figure, 'fig4c': Figure, 'fig4d': Figure}``: the
+        difference map, the two class densities beside it, the angle and the size panels.
 
     Examples
     --------
@@ -135,8 +153,9 @@ def fig4(arches: pd.DataFrame, *, pause_bins=4, density: ArchDensityMap | None =
     >>> snaps, _ = synthetic_snapshots(30, seed=4)
     >>> figs = fig4(find_arches(snaps, Outlet(center=(0.0, 0.0), width=33.2)))
     >>> sorted(figs)
-    ['fig4b', 'fig4c', 'fig4d']
+    ['fig4b', 'fig4b_densities', 'fig4c', 'fig4d']
     """
     density = (density or ArchDensityMap()).compute(arches)
-    return {"fig4b": plot_density_difference(density), "fig4c": fig4_angles(arches, pause_bins=pause_bins),
+    return {"fig4b": plot_density_difference(density), "fig4b_densities": plot_densities(density),
+            "fig4c": fig4_angles(arches, pause_bins=pause_bins),
             "fig4d": fig4_size(arches, pause_bins=pause_bins, unit=unit)}
