@@ -579,6 +579,7 @@ def _trajectory(gid, key0, key1, P, S, table, o_start, o_len, o_mass, f_mass, f_
     absorbed = False
     steps = 0
     frame = 0
+    n_after = 0  # frames pushed after the clog
     if store and fcap > 0:
         f_mass[0] = 0.0
         f_x[0] = x
@@ -671,6 +672,18 @@ def _trajectory(gid, key0, key1, P, S, table, o_start, o_len, o_mass, f_mass, f_
             f_x[frame] = x
             f_y[frame] = y
         over = seg_push(g, mass, fps, w_zero, l_min, l_end, m_min, o_start, o_len, o_mass)
+        if absorbed and not store and not over:
+            # M is constant from the clog on: once five constant frames are in the window, W = 0
+            # for ever, so a zero-flow run in progress (not a tentative restart) will reach
+            # l_end frames: emit what pushing those frames would emit, without pushing them.
+            n_after += 1
+            if n_after >= 6 and g[G_INZERO] != 0.0 and g[G_TENT] == 0.0:
+                a = int(g[G_A])
+                fs = int(g[G_FS])
+                _emit(g, fs, a - fs, g[G_MA] - g[G_MFS], o_start, o_len, o_mass)
+                g[G_OVER] = 1.0
+                over = True
+                frame = a + l_end + 1
     if not over:
         seg_finish(g, l_min, o_start, o_len, o_mass)
     diag[0] = int(g[G_NSEG])

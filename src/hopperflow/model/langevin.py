@@ -415,7 +415,7 @@ def simulate_reference(params: LangevinParams, n_flows: int, *, seed, dt: float,
     Examples
     --------
     >>> p = LangevinParams.from_delta_tilde(x0=90.0, tau0=0.02, delta_tilde=0.075, eps=60.0, r0=10.0, r1=15.0)
-    >>> ev = simulate_reference(p, 5, seed=1, dt=2e-4)
+    >>> ev = simulate_reference(p, 5, seed=1, dt=1e-3, t_max=2.0)
     >>> int(ev["flow_id"].nunique())
     5
     """
