@@ -455,3 +455,18 @@ def test_symmetries(seed, definition):
 
 
 D_LAB = 3.86 * 8.6
+
+
+def test_arch_whose_end_grain_stands_well_outside_the_corner():
+    """The left end grain stands on the floor 0.3 d beyond the corner, the next grain leaning on it at
+    30 degrees: both definitions take it as the end (its support is the floor straight below)."""
+    # floor grain F at u = -1.6; the symmetric 3-grain bridge leaning on F from the right
+    F = np.array([-1.6, 0.5])
+    a = F + np.array([math.cos(math.radians(30)), math.sin(math.radians(30))])  # leans on F
+    top = a + np.array([math.cos(math.radians(-10)), math.sin(math.radians(-10))])
+    dv = 0.5 - top[1]
+    end = top + np.array([math.sqrt(1 - dv * dv), dv])
+    pts = np.vstack([F, a, top, end])
+    arch = arch_of(pts, 2.6, definition="mutual_stability")
+    assert arch.particles.tolist() == [0, 1, 2, 3]
+    assert arch_of(pts, 2.6).particles.tolist() == [0, 1, 2, 3]

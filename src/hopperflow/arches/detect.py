@@ -469,6 +469,12 @@ def _mutual_stability_chain(u, v, r, nbrs, sup):
                 down = dv / math.hypot(du, dv)  # sine of the contact direction: -1 straight down
                 if best[side] is None or down < best[side][0]:
                     best[side] = (down, cid, cu, cv)
+            for side in (-1, 1):
+                if best[side] is None:
+                    # a grain standing on a flat support (contact straight below) needs nothing else
+                    for cid, cu, cv in cont:
+                        if cid < 0 and abs(cu - ua) <= 1e-9 * r[a] and cv < va:
+                            best[side] = (-1.0, cid, cu, cv)
             stable = best[-1] is not None and best[1] is not None
             if stable:
                 _, lid, lu, lv = best[-1]
