@@ -622,9 +622,8 @@ def _trajectory(gid, key0, key1, P, S, table, o_start, o_len, o_mass, f_mass, f_
                     else:
                         d = math.sqrt(2.0 * (x + e_shift) / b) - z0
                     q = d / KAPPA
-                    u = int(q * q / h1)
-                    if u > m_big:
-                        u = m_big
+                    qq = q * q / h1
+                    u = m_big if qq >= m_big else int(qq)
                     if u > n_sub - pos:
                         u = n_sub - pos
                     if u <= 1:
