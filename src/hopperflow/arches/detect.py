@@ -266,16 +266,17 @@ def _find(x, y, d, ids, outlet: Outlet, definition: str, ctol: float, otol: floa
         k = int(np.flatnonzero(d <= 0)[0])
         raise ParameterError(f"particle {ids[k]}: diameter must be > 0, got {d[k]!r}")
     r_all = 0.5 * d
+    r_max = float(r_all.max())
     u_all, v_all = outlet.to_outlet_frame(x, y)
     h = outlet.half_width
     # the field of grains must cover the outlet
-    if u_all.min() - r_all.max() > -h or u_all.max() + r_all.max() < h:
+    if u_all.min() - r_max > -h or u_all.max() + r_max < h:
         return _fail("outlet_outside_field",
                      f"the grains span u in [{u_all.min():.4g}, {u_all.max():.4g}] about the outlet centre, "
                      f"which does not cover the outlet [-{h:.4g}, {h:.4g}]", outlet, definition)
     sel = outlet.inside(u_all, v_all)
     if local:
-        radius = search_radius if search_radius is not None else h + 5.0 * float(d.max())
+        radius = search_radius if search_radius is not None else h + 10.0 * r_max
         sel &= u_all * u_all + v_all * v_all <= radius * radius
     idx = np.flatnonzero(sel)
     if idx.size == 0:
@@ -287,7 +288,7 @@ def _find(x, y, d, ids, outlet: Outlet, definition: str, ctol: float, otol: floa
 
     # contacts
     if local:
-        pairs = cKDTree(np.column_stack([u, v])).query_pairs((1.0 + ctol) * 2.0 * float(r.max()),
+        pairs = cKDTree(np.column_stack([u, v])).query_pairs((1.0 + ctol) * 2.0 * r_max,
                                                              output_type="ndarray")
         i, j = (pairs[:, 0], pairs[:, 1]) if pairs.size else (np.zeros(0, np.int64), np.zeros(0, np.int64))
         dist = np.hypot(u[i] - u[j], v[i] - v[j])
@@ -350,7 +351,7 @@ def _find(x, y, d, ids, outlet: Outlet, definition: str, ctol: float, otol: floa
 
 
 def _components(n: int, nbrs) -> np.ndarray:
-    comp = np.full(n, -1, np.int64)
+    comp = [-1] * n
     c = 0
     for s in range(n):
         if comp[s] >= 0:
@@ -364,7 +365,7 @@ def _components(n: int, nbrs) -> np.ndarray:
                     comp[b] = c
                     stack.append(b)
         c += 1
-    return comp
+    return np.array(comp, np.int64)
 
 
 def _contact_chain(u, v, nbrs, sup):
