@@ -120,3 +120,39 @@ def test_fig4_returns_figures():
     assert ys == [pytest.approx(clog_mean)]
     single = plot_feature_panels(comp, ["width"])
     assert len(single.axes) == 1
+
+
+def test_arches_from_tracks_events_and_mass(tmp_path, capsys):
+    """Laboratory path: tracks + the pipeline's events and mass series -> the arch of every stop."""
+    from hopperflow.io.events import write_events
+
+    fps = 10.0
+    snaps, truth = synthetic_snapshots(2, seed=31, outlet_center=(300.0, 200.0), pause_fraction=0.5)
+    arch_frames = {21: snaps[snaps["event_id"] == 0], 36: snaps[snaps["event_id"] == 1]}
+    rows = []
+    for frame in range(10, 41):
+        if frame in arch_frames:
+            g = arch_frames[frame]
+            rows.append(pd.DataFrame({"frame": frame, "particle": g["particle"], "x": g["x"], "y": g["y"],
+                                      "diameter": g["diameter"]}))
+        else:  # flowing: two grains far from the outlet
+            rows.append(pd.DataFrame({"frame": frame, "particle": [9001, 9002], "x": [250.0, 350.0],
+                                      "y": [100.0, 100.0], "diameter": 8.6}))
+    pd.concat(rows).to_csv(tmp_path / "tracks.csv", index=False)
+    events = pd.DataFrame({"flow_id": 0, "segment": [0, 1, 2], "kind": ["flow", "pause", "flow"],
+                           "start": [0.0, 1.0, 2.0], "duration": [1.0, 1.0, 0.5], "mass": [30.0, 0.0, 12.0]})
+    write_events(events, tmp_path / "events.parquet")
+    pd.DataFrame({"flow_id": 0, "frame": np.arange(10, 41), "t": np.arange(31) / fps,
+                  "mass": np.linspace(0, 42, 31)}).to_parquet(tmp_path / "mass.parquet")
+    rc = main(["arches", str(tmp_path / "tracks.csv"), "--events", str(tmp_path / "events.parquet"), "--mass",
+               str(tmp_path / "mass.parquet"), "--lag", "0.1", "--outlet-center", "300", "200", "--outlet-width",
+               str(D), "--out", str(tmp_path / "arches.parquet"), "--json"])
+    assert rc == 0
+    assert json.loads(capsys.readouterr().out)["stops_without_tracked_grains"] == 0
+    t = pd.read_parquet(tmp_path / "arches.parquet")
+    assert t["frame"].tolist() == [21, 36] and t["outcome"].tolist() == ["pause", "clog"]
+    assert t["segment"].tolist() == [1, 3] and t["pause_duration"].iloc[0] == 1.0
+    assert [list(p) for p in t["arch_particles"]] == [list(p) for p in truth["arch_particles"]]
+    rc = main(["arches", str(tmp_path / "tracks.csv"), "--mass", str(tmp_path / "mass.parquet"),
+               "--outlet-center", "300", "200", "--outlet-width", str(D), "--out", str(tmp_path / "x.parquet")])
+    assert rc == 2 and "--events" in capsys.readouterr().err

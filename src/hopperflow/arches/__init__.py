@@ -10,6 +10,7 @@ See ``docs/arches.md`` for the definitions.  The main entry points:
   Fig. 4c-d);
 - :func:`evaluate_classifiers` and :class:`ClogPredictor` (classifier, early warning; needs
   scikit-learn);
+- :func:`snapshots_from_tracks` (stop snapshots from a laboratory's tracks, events and mass series);
 - :func:`synthetic_snapshots` (labelled synthetic stops for tests).
 """
 from __future__ import annotations
@@ -19,6 +20,7 @@ from .compare import FIG4_FEATURES, attach_pause_durations, compare_features, co
 from .density import ArchDensityMap
 from .detect import DEFINITIONS, STATUSES, Arch, ArchFinder, find_arch, find_arch_allpairs
 from .features import FEATURE_NAMES, arch_angles, arch_features
+from .from_tracks import snapshots_from_tracks
 from .geometry import Outlet
 from .synthetic import CLOG_CLASS, PAUSE_CLASS, ArchClass, synthetic_arch, synthetic_snapshots
 from .table import ARCH_COLUMNS, find_arches, read_arch_table, write_arch_table
@@ -31,4 +33,5 @@ __all__ = [
     "FIG4_FEATURES", "compare_features", "contrast_features", "attach_pause_durations",
     "DEFAULT_FEATURES", "ClassifierReport", "ClogPredictor", "evaluate_classifiers",
     "ArchClass", "CLOG_CLASS", "PAUSE_CLASS", "synthetic_arch", "synthetic_snapshots",
+    "snapshots_from_tracks",
 ]

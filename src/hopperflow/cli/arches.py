@@ -71,6 +71,11 @@ def _outlet_from(meta_path, center, width, y_up, wall_angle, corner_radius=None)
               help="Which frame(s) of each event to analyse.")
 @click.option("--events", "events_path", type=click.Path(dir_okay=False), default=None,
               help="Event table to take pause durations from (snapshots must carry flow_id and segment).")
+@click.option("--mass", "mass_path", type=click.Path(dir_okay=False), default=None,
+              help="Mass series of the pipeline (flow_id, frame, t, mass): SNAPSHOTS is then a track file, and the "
+              "frame at the start of every pause and clog of --events is taken from it.")
+@click.option("--lag", type=float, default=0.05, show_default=True,
+              help="With --mass: s after the start of a stop at which its snapshot is taken.")
 @click.option("--key", default=None, help="HDF5 node or group of the snapshot table.")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), required=True,
               help="Arch table to write (.parquet, or .csv with lists as JSON).")
@@ -78,18 +83,33 @@ def _outlet_from(meta_path, center, width, y_up, wall_angle, corner_radius=None)
               help="Write Fig. 4(b)-(d) as fig4b.png (+ fig4b_densities.png), fig4c.png, fig4d.png into DIR.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object.")
 def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_angle, corner_radius, definition, contact_tol,
-               overlap_tol, search_radius, frame, events_path, key, out_path, plots_dir, as_json):
+               overlap_tol, search_radius, frame, events_path, mass_path, lag, key, out_path, plots_dir, as_json):
     """Find and measure the arch over the outlet at every stop in SNAPSHOTS (one row per event)."""
     from ..arches.compare import attach_pause_durations, contrast_features
     from ..arches.table import find_arches, write_arch_table
     from ..io.snapshots import read_snapshots
 
     outlet = _outlet_from(meta_path, outlet_center, outlet_width, y_up, wall_angle, corner_radius)
-    snaps = read_snapshots(snapshots, key=key)
+    n_missing = 0
+    if mass_path is not None:
+        from ..arches.from_tracks import snapshots_from_tracks
+        from ..io.events import read_events
+        from ..io.mass import read_mass
+        from ..io.snapshots import validate_snapshots
+        from ..io.tracks import read_tracks
+
+        if events_path is None:
+            raise ParameterError("--mass needs --events (the event table of the same tracks)")
+        raw, missing = snapshots_from_tracks(read_tracks(snapshots, key=key), read_events(events_path),
+                                             read_mass(mass_path), lag=lag)
+        n_missing = len(missing)
+        snaps = validate_snapshots(raw, source=str(snapshots))
+    else:
+        snaps = read_snapshots(snapshots, key=key)
     table = find_arches(snaps, outlet, frame=frame, definition=definition, contact_tol=contact_tol,
                         overlap_tol=overlap_tol, search_radius=search_radius, source=str(snapshots),
                         validate=False)
-    if events_path is not None:
+    if events_path is not None and mass_path is None:
         from ..io.events import read_events
 
         table = attach_pause_durations(table, read_events(events_path))
@@ -97,6 +117,8 @@ def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_ang
     status = {k: int(v) for k, v in table["status"].value_counts().items()}
     summary = {"events": int(table["event_id"].nunique()), "rows": int(len(table)), "status": status,
                "out": str(out_path)}
+    if mass_path is not None:
+        summary["stops_without_tracked_grains"] = n_missing
     ok = table[table["status"] == "ok"]
     labelled = ok[ok["outcome"].isin(["pause", "clog"])]
     feats = ["n_grains", "width", "height", "angle_min", "angle_std"]
@@ -120,6 +142,8 @@ def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_ang
         echo_json(summary)
         return
     rows = [("events", summary["events"], ""), ("rows", summary["rows"], "")]
+    if n_missing:
+        rows.append(("stops without tracked grains (skipped)", n_missing, ""))
     rows += [(f"status {k}", v, "") for k, v in status.items()]
     for k, m in summary["means"].items():
         rows.append((f"{k} arches", m["n"], ""))
