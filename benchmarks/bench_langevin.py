@@ -37,20 +37,22 @@ def _fmt(s):
 
 def time_to_solution(params, n_flows, ref_dt, threads):
     simulate(params, 50, seed=0)  # compile
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     ours = simulate(params, n_flows, seed=1, n_threads=threads)
-    t_ours = time.perf_counter() - t
-    t = time.perf_counter()
+    t_ours, c_ours = time.perf_counter() - t, time.process_time() - c
+    t, c = time.perf_counter(), time.process_time()
     ev, steps = simulate_reference(params, n_flows, seed=2, dt=ref_dt, return_steps=True)
-    t_ref = time.perf_counter() - t
+    t_ref, c_ref = time.perf_counter() - t, time.process_time() - c
     dt, m = default_step(params)
     print(f"== time to solution, {n_flows} flows, events only ({threads} threads) ==")
     print(f"hopperflow (dt={dt:.2e} s, pause sub-step {dt / m:.2e} s): {t_ours:8.2f} s  "
           f"{ours.n_steps / n_flows:7.0f} steps/flow   {_fmt(ours.summary())}")
     print(f"numpy EM   (dt={ref_dt:.2e} s)                       : {t_ref:8.2f} s  "
           f"{steps / n_flows:7.0f} steps/flow   {_fmt(summarize_events(ev))}")
-    print(f"ratio numpy / hopperflow: {t_ref / t_ours:.1f}x")
-    return steps / t_ref
+    print(f"ratio numpy / hopperflow: {t_ref / t_ours:.1f}x wall time "
+          f"(CPU time: hopperflow {c_ours:.2f} s over {threads} threads, numpy {c_ref:.2f} s, "
+          f"ratio {c_ref / c_ours:.1f}x)")
+    return steps / c_ref
 
 
 def steps_per_second(params, numpy_rate):
@@ -62,14 +64,16 @@ def steps_per_second(params, numpy_rate):
             if threads > numba.config.NUMBA_NUM_THREADS:
                 continue
             simulate(params, 20, seed=0, scheme=scheme, dt=dt, n_threads=threads)
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             r = simulate(params, n, seed=3, scheme=scheme, dt=dt, n_threads=threads)
-            el = time.perf_counter() - t
+            el, cpu = time.perf_counter() - t, time.process_time() - c
             out[(scheme, threads)] = r.n_steps / el
-            print(f"numba {scheme:3s} {threads} thread(s): {r.n_steps / el:10.3g} steps/s")
-    print(f"numpy EM (1 core)    : {numpy_rate:10.3g} steps/s")
+            out[(scheme, threads, "cpu")] = r.n_steps / cpu
+            print(f"numba {scheme:3s} {threads} thread(s): {r.n_steps / el:10.3g} steps/s wall, "
+                  f"{r.n_steps / cpu:10.3g} steps per CPU-second")
+    print(f"numpy EM (1 core)    : {numpy_rate:10.3g} steps per CPU-second")
     if ("em", 1) in out:
-        print(f"per core, numba EM / numpy EM: {out[('em', 1)] / numpy_rate:.2f}x")
+        print(f"per core, numba EM / numpy EM: {out[('em', 1, 'cpu')] / numpy_rate:.2f}x (per CPU-second)")
     if ("em", 2) in out:
         print(f"second core speed-up (EM): {out[('em', 2)] / out[('em', 1)]:.2f}x   "
               f"(default scheme: {out[('cir', 2)] / out[('cir', 1)]:.2f}x)")
@@ -125,8 +129,13 @@ def main():
     ap.add_argument("--sensitivity", action="store_true")
     ap.add_argument("--memory", type=int, default=0, help="also run this many flows and report peak memory")
     ap.add_argument("--skip-timing", action="store_true")
+    ap.add_argument("--preset", default="paper-D3.86",
+                    help="parameter preset (falls back to demo_params() if it does not exist)")
     args = ap.parse_args()
-    params = demo_params()
+    from hopperflow.model.presets import load_preset, preset_names
+
+    params = load_preset(args.preset) if args.preset in preset_names() else demo_params()
+    print(f"preset: {args.preset if args.preset in preset_names() else 'demo_params()'}")
     print(f"parameters: {params.to_dict()}  (numba threads available: {numba.config.NUMBA_NUM_THREADS})")
     ref_dt = params.tau0 / 80 if args.ref_dt is None else args.ref_dt
     if not args.skip_timing:
