@@ -470,3 +470,33 @@ def test_arch_whose_end_grain_stands_well_outside_the_corner():
     arch = arch_of(pts, 2.6, definition="mutual_stability")
     assert arch.particles.tolist() == [0, 1, 2, 3]
     assert arch_of(pts, 2.6).particles.tolist() == [0, 1, 2, 3]
+
+
+def test_angle_convention_against_bond_angles():
+    """theta_k = 180 - (phi_{k-1} - phi_k) for any chain whose bonds turn by less than 180 degrees,
+    whatever the bond lengths (polydisperse grains)."""
+    from hopperflow.arches import arch_angles
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        n = int(rng.integers(3, 12))
+        phi = np.cumsum(rng.uniform(-80, 80, n - 1))
+        phi = phi - phi.mean() + rng.uniform(-30, 30)
+        turn = np.diff(phi)
+        if np.abs(turn).max() >= 179:
+            continue
+        lengths = rng.uniform(0.6, 1.0, n - 1)
+        u = np.concatenate([[0.0], np.cumsum(lengths * np.cos(np.radians(phi)))])
+        v = np.concatenate([[0.0], np.cumsum(lengths * np.sin(np.radians(phi)))])
+        np.testing.assert_allclose(arch_angles(u, v), 180.0 - (phi[:-1] - phi[1:]), atol=1e-9)
+
+
+def test_tracking_noise_needs_a_matching_tolerance():
+    """Positions jittered by 0.1 mm (sd; grains 6-8.6 mm): a contact tolerance of 0.1 (about 5 sd of
+    a centre distance over the mean diameter) recovers every constructed arch; 0.01 loses most."""
+    snaps, truth = synthetic_snapshots(60, seed=3, jitter=0.1, n_bulk=60)
+    o = Outlet(center=(0.0, 0.0), width=D_LAB)
+    good = find_arches(snaps, o, contact_tol=0.1)
+    assert [list(p) for p in good["arch_particles"]] == [list(p) for p in truth["arch_particles"]]
+    tight = find_arches(snaps, o, contact_tol=0.01)
+    assert (tight["status"] == "no_arch").mean() > 0.5
