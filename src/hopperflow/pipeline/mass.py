@@ -16,7 +16,9 @@ below the outlet stays counted; one lost upstream stays uncounted).  A grain pus
 line lowers phi, so M decreases (negative flow).  A track that starts after the first frame near
 the outlet is joined to a track of the same size class that ended near the outlet shortly before
 and close by (the tracker lost and refound it under a new id): it then continues that grain's
-account instead of starting a new one.  An unjoined track that starts beyond the boundary
+account instead of starting a new one.  Below the outlet line, where grains fall fast, a track may
+be joined to one that ended further up (not below it) within four times that distance; which of
+two such grains pairs with which does not change M.  An unjoined track that starts beyond the boundary
 (entered the field already across it) is counted once, when first seen.
 
 The hot loop is a numba kernel (:func:`_accumulate`) with a plain pandas implementation beside
@@ -219,7 +221,7 @@ def _accumulate(frame, pidx, x, y, cls, radii, masses, xc, yc, ysign, r, fbase, 
 
 @numba.njit(cache=True, nogil=True)
 def _relink(n, first_f, first_phi, first_x, first_u, last_f, last_phi, last_x, last_u, pmass, pcls,
-            jump, f_first, f_last, fbase, inc, dinc, zone, link_dist, max_gap, out):
+            jump, f_first, f_last, fbase, inc, dinc, zone, link_dist, max_gap, fall_tol, out):
     """Join tracks lost and found again near the outlet under a new id; returns links made.
 
     out[0]: links made, out[1]: unjoined tracks that entered beyond the boundary.
@@ -228,7 +230,7 @@ def _relink(n, first_f, first_phi, first_x, first_u, last_f, last_phi, last_x, l
     cand_end = np.empty(n, np.int64)
     ne = 0
     for q in range(n):
-        if last_f[q] < f_last and math.sqrt(last_x[q] ** 2 + last_u[q] ** 2) <= zone:
+        if last_f[q] < f_last and (last_u[q] < 0.0 or math.sqrt(last_x[q] ** 2 + last_u[q] ** 2) <= zone):
             cand_end[ne] = q
             ne += 1
     cand_end = cand_end[:ne]
@@ -248,7 +250,7 @@ def _relink(n, first_f, first_phi, first_x, first_u, last_f, last_phi, last_x, l
         ff = first_f[p]
         if ff <= f_first or ne == 0:
             continue
-        if math.sqrt(first_x[p] ** 2 + first_u[p] ** 2) > zone:
+        if first_u[p] >= 0.0 and math.sqrt(first_x[p] ** 2 + first_u[p] ** 2) > zone:
             continue
         lo = np.searchsorted(ends, ff - max_gap, side="left")
         hi = np.searchsorted(ends, ff - 1, side="right")
@@ -257,7 +259,14 @@ def _relink(n, first_f, first_phi, first_x, first_u, last_f, last_phi, last_x, l
             if q == p or pcls[q] != pcls[p]:
                 continue
             d = math.sqrt((last_x[q] - first_x[p]) ** 2 + (last_u[q] - first_u[p]) ** 2)
-            if d <= link_dist:
+            if first_u[p] < 0.0 and last_u[q] < 0.0:
+                # both below the outlet line (wholly beyond): a falling grain is found further down,
+                # possibly far (which of two such grains pairs with which does not change M)
+                ok = first_u[p] <= last_u[q] + fall_tol and d <= 4.0 * link_dist
+            else:
+                ok = (d <= link_dist and math.sqrt(first_x[p] ** 2 + first_u[p] ** 2) <= zone
+                      and math.sqrt(last_x[q] ** 2 + last_u[q] ** 2) <= zone)
+            if ok:
                 if npair == cap:
                     cap *= 2
                     pp2 = np.empty(cap, np.int64)
@@ -479,7 +488,7 @@ class MassAccumulator:
             _relink(self._n, self._first_f, self._first_phi, self._first_x, self._first_u, self._last_f,
                     self._last_phi, self._last_x, self._last_u, self._pmass, self._pcls, self._jump,
                     self._fbase, self._fmax, self._fbase, inc, dinc, self.zone, self.link_distance,
-                    self.link_max_gap, out)
+                    self.link_max_gap, float(self._radii.max()), out)
         else:
             late = self._first_f[: self._n] > self._fbase
             out[1] = int((late & (self._first_phi[: self._n] > 0)).sum())

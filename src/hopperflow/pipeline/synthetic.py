@@ -3,8 +3,8 @@
 Each flow follows a schedule of frames: flow segments ``[a_k, b_k)`` separated by pauses and
 followed by a quiet tail (the clog).  A *flow clock* advances by 1/fps in every flowing frame and
 stands still otherwise; grains are released upstream at regular flow-clock times and move at a
-constant speed along a straight path: radially towards the outlet centre from outside the
-semicircular boundary, then straight down and out of the field below the outlet.  So in a pause
+constant speed along a straight line through the outlet centre: radially in from outside the
+semicircular boundary, and on along the same line out of the field below the outlet.  So in a pause
 every grain stops where it is -- the grains on the boundary stall there, straddling it -- and the
 flow resumes where it stopped.  Optional back-flow moves the clock back a little in the middle of
 a pause (the arch shifts: straddling grains are pushed back over the line and M decreases).
@@ -139,8 +139,8 @@ def synthetic_recording(n_flows: int = 3, *, seed=None, schedules: list | None =
     dropout : float
         Probability that a detection near the outlet is missed (inner frames of a track).
     relink : float
-        Probability that a moving grain is lost near the outlet for 1-4 frames and found again
-        under a new id.
+        Probability that a moving grain is lost for 1-4 frames and found again under a new id,
+        half of the time while on the boundary, half while falling below the outlet.
     enter_beyond : float
         Probability that a moving grain released after the start is detected only once it is
         wholly beyond the boundary.
@@ -230,8 +230,10 @@ def synthetic_recording(n_flows: int = 3, *, seed=None, schedules: list | None =
         prog = np.clip(prog, 0.0, ltot)
         r_in = np.clip(L0 - prog, 0.0, None)
         below = np.clip(prog - L0, 0.0, None)
-        x = cx + r_in * np.sin(theta)[None, :]
-        u = r_in * np.cos(theta)[None, :] - below
+        # a straight line through the outlet centre: in along the ray at angle theta, out along its
+        # continuation (the grains fan out below the outlet instead of falling in single file)
+        x = cx + (r_in - below) * np.sin(theta)[None, :]
+        u = (r_in - below) * np.cos(theta)[None, :]
         y = cy + u if y_up else cy - u
         # a grain counts with phi 0 before release and phi 1 once it has left the field below
         left = released & ~present
@@ -268,7 +270,10 @@ def synthetic_recording(n_flows: int = 3, *, seed=None, schedules: list | None =
         if relink > 0:
             for g in np.flatnonzero(moving & (rng.random(ng) < relink)):
                 rows = np.flatnonzero((g_idx == g) & keep)
-                straddle = rows[(phi_obs_full[rows] > 0.05) & (phi_obs_full[rows] < 0.95)]
+                if rng.random() < 0.5:  # lost while on the boundary
+                    straddle = rows[(phi_obs_full[rows] > 0.05) & (phi_obs_full[rows] < 0.95)]
+                else:  # lost while falling below the outlet
+                    straddle = rows[u[fr_idx[rows], g_idx[rows]] < -radii.max()]
                 if straddle.size < 2:
                     continue
                 r0 = straddle[rng.integers(0, straddle.size)]
