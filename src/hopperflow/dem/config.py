@@ -5,7 +5,6 @@ everything else is SI (m, s, kg, Hz).  Unknown keys in a TOML file are errors, n
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field, fields
@@ -143,7 +142,7 @@ class ContactConfig:
     restitution: float = 0.5
     friction: float = 0.5
     wall_friction: float = 0.5
-    plate_drag: float = 5.0
+    plate_drag: float = 80.0
     rolling_drag: float = 0.0
     steps_per_contact: float = 15.0
     neighbor_skin: float = 0.12
@@ -186,16 +185,19 @@ class VibrationConfig:
         Direction of the pulse from the horizontal (degrees).
     pulse_radius : float
         Radius of the vibrated zone around the outlet centre (d_L).
+    pulse_escalation : float
+        When a pulse starts nothing, the next one is this many times stronger (>= 1).
     """
 
-    background_gamma: float = 0.05
-    background_frequency: float = 50.0
-    background_angle_deg: float = 90.0
+    background_gamma: float = 0.2
+    background_frequency: float = 30.0
+    background_angle_deg: float = 0.0
     pulse_gamma: float = 3.0
-    pulse_frequency: float = 30.0
-    pulse_duration: float = 0.2
+    pulse_frequency: float = 15.0
+    pulse_duration: float = 0.3
     pulse_angle_deg: float = 0.0
     pulse_radius: float = 5.0
+    pulse_escalation: float = 1.5
 
     def __post_init__(self):
         _check(self.background_gamma >= 0, "vibration.background_gamma", "must be >= 0")
@@ -204,6 +206,7 @@ class VibrationConfig:
         _check(self.pulse_frequency > 0, "vibration.pulse_frequency", "must be > 0 (Hz)")
         _check(self.pulse_duration > 0, "vibration.pulse_duration", "must be > 0 (s)")
         _check(self.pulse_radius > 0, "vibration.pulse_radius", "must be > 0 (d_L)")
+        _check(self.pulse_escalation >= 1, "vibration.pulse_escalation", "must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -235,7 +238,7 @@ class ProtocolConfig:
     min_stop: float = 0.25
     snapshot_lag: float = 0.05
     start_timeout: float = 1.0
-    max_pulses: int = 5
+    max_pulses: int = 8
     max_flow_time: float = 120.0
     fps: float = 130.0
 

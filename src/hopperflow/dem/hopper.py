@@ -121,10 +121,8 @@ class VirtualHopper:
         pts = []
         for side in (+1, -1):
             u = np.array([side * math.cos(th), math.sin(th)])
-            nrm = np.array([side * math.sin(th), -math.cos(th)])
-            p0 = np.array([self.xc + side * self.D / 2, 0.0]) + r * nrm - side * np.array([nrm[0] * 0, 0])
-            # shift so that the disk's inner edge is at the outlet edge (clear width D)
-            p0[0] = self.xc + side * (self.D / 2 + r)
+            # first disk: its inner edge at the outlet edge (clear width D), its top on the floor line
+            p0 = np.array([self.xc + side * (self.D / 2 + r), -r * math.cos(th)])
             length = (self.W / 2 - self.D / 2 - r) / max(math.cos(th), 1e-9)
             s = np.arange(0.0, length + step, step)
             pts.append(p0[None, :] + s[:, None] * u[None, :])
@@ -190,17 +188,12 @@ pair_coeff * *
     def _setup_common(self) -> None:
         """Everything that a restart file does not keep: neighbour settings, fixes, variables."""
         c = self.cfg.contact
-        v = self.cfg.vibration
         wt = self.nsizes + 1
         grain_types = " ".join(str(t + 1) for t in range(self.nsizes))
         mL = self.mass[-1]
         scale = " ".join(f"scale {t + 1} {_f(self.mass[t] / mL)}" for t in range(self.nsizes))
         inertia = 0.5 * self.mass * (self.diam / 2) ** 2
         rscale = " ".join(f"scale {t + 1} {_f(inertia[t] / inertia[-1])}" for t in range(self.nsizes))
-        th = math.radians(v.background_angle_deg)
-        ab = v.background_gamma * G
-        w = 2 * math.pi * v.background_frequency
-        tt = f"({_f(self.t0)}+step*dt)"
         self.cmd(f"""
 timestep {_f(self.dt)}
 neighbor {_f(c.neighbor_skin * self.d_L)} bin
@@ -213,21 +206,15 @@ fix integ grains nve/sphere disc
 fix twod all enforce2d
 fix freeze walls freeze
 fix side grains wall/gran hooke/history {self._pair_args(c.wall_friction)} xplane 0.0 {_f(self.W)}
-variable gx equal "{_f(ab * math.cos(th))}*sin({_f(w)}*{tt})"
-variable gy equal "{_f(-G)}+{_f(ab * math.sin(th))}*sin({_f(w)}*{tt})"
-variable gm equal "sqrt(v_gx*v_gx+v_gy*v_gy)"
-fix grav grains gravity v_gm vector v_gx v_gy 0.0
 """)
+        self._redefine_time_vars()
+        self.cmd("""variable gm equal "sqrt(v_gx*v_gx+v_gy*v_gy)"
+fix grav grains gravity v_gm vector v_gx v_gy 0.0""")
         if c.plate_drag > 0:
             self.cmd(f"fix plates grains viscous {_f(c.plate_drag * mL)} {scale}")
         if c.rolling_drag > 0:
             self.cmd(f"fix roll grains viscous/sphere {_f(c.rolling_drag * inertia[-1])} {rscale}")
         self.need_setup = True
-
-    def _arrays(self):
-        L = self.lmp.numpy
-        x = L.extract_atom("x")
-        return x
 
     def _check_count(self) -> None:
         nat = self.lmp.get_natoms()
@@ -320,6 +307,9 @@ variable gy equal "{_f(-G)}+{_f(ab * math.sin(th))}*sin({_f(w)}*{tt})"
         self.nwall = int(state["nwall"])
         self.lmp = new_lammps()
         self.cmd(f"read_restart {restart_path}")
+        # A fresh pair style: the contact history restored from a restart file made runs from the
+        # same file diverge (LAMMPS 2025.7.22), so each flow starts with no tangential history.
+        self.cmd(f"pair_style gran/hooke/history {self._pair_args(config.contact.friction)}\npair_coeff * *")
         self.cmd("reset_timestep 0")
         self._setup_common()
         self._check_count()
@@ -368,10 +358,10 @@ variable gy equal "{_f(-G)}+{_f(ab * math.sin(th))}*sin({_f(w)}*{tt})"
             self.next_track_id += 1
 
     # ------------------------------------------------------------------ pulses
-    def _pulse_on(self, t_start: float) -> None:
+    def _pulse_on(self, t_start: float, strength: float = 1.0) -> None:
         v = self.cfg.vibration
         th = math.radians(v.pulse_angle_deg)
-        a = v.pulse_gamma * G
+        a = v.pulse_gamma * strength * G
         w = 2 * math.pi * v.pulse_frequency
         R = v.pulse_radius * self.d_L
         self.cmd(f"""
@@ -499,7 +489,7 @@ fix pulse grains addforce v_pfx v_pfy 0.0 region pulsezone
                     status = "no_start"
                     break
                 pulses += 1
-                self._pulse_on(frame / fps)
+                self._pulse_on(frame / fps, self.cfg.vibration.pulse_escalation ** (pulses - 1))
                 pulse_active = True
                 pulse_end = frame + pulse_f
             if frame >= max_f:
@@ -508,8 +498,6 @@ fix pulse grains addforce v_pfx v_pfy 0.0 region pulsezone
         if pulse_active:
             self._pulse_off()
         self.t0 += frame / fps
-        if lag_f == 0 and False:  # pragma: no cover
-            pass
         tracks = pd.DataFrame({
             "flow_id": np.int32(flow_id),
             "frame": np.concatenate(tr_f),

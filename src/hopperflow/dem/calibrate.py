@@ -1,0 +1,110 @@
+"""Calibration runs of the virtual hopper against the laboratory's numbers at D = 3.86 d_L.
+
+Targets (Hathcock et al.; docs/dem.md): mean ejected mass per flow 117 m_L (within a factor 1.5),
+flow rate 58 m_L/s (mean mass over mean clogging time, within a factor 1.5), at least 20% of flows
+with a pause (the laboratory: 38%).
+
+    python -m hopperflow.dem.calibrate --flows 6 --seed 1 --set contact.plate_drag=60 \
+        --set vibration.background_gamma=0.2
+
+prints one JSON line per flow and a summary line (mean mass with its standard error, rate, pause share,
+CPU seconds per simulated second).  One serial LAMMPS; nothing is written to disk.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from .config import DEMConfig, default_dem_config
+from .hopper import VirtualHopper
+
+__all__ = ["calibration_summary", "run_calibration", "TARGETS"]
+
+TARGETS = {"mass_mL": 117.0, "rate_mL_per_s": 58.0, "pause_share": 0.38, "factor": 1.5, "min_pause_share": 0.2}
+
+
+def calibration_summary(flows: list[dict], fps: float = 130.0) -> dict:
+    """Mean mass (m_L) with standard error, rate = sum(mass)/sum(clogging time) (m_L/s), pause share.
+
+    The clogging time of a flow is from its first to its last exit (pauses included).
+
+    Examples
+    --------
+    >>> s = calibration_summary([{"mass": 100.0, "first_exit_frame": 0, "last_exit_frame": 130,
+    ...                           "n_pauses": 1, "status": "clog"},
+    ...                          {"mass": 50.0, "first_exit_frame": 10, "last_exit_frame": 140,
+    ...                           "n_pauses": 0, "status": "clog"}])
+    >>> s["mean_mass"], s["rate"], s["pause_share"]
+    (75.0, 75.0, 0.5)
+    """
+    started = [f for f in flows if f["status"] != "no_start"]
+    m = np.array([f["mass"] for f in started], float)
+    T = np.array([(f["last_exit_frame"] - f["first_exit_frame"]) / fps for f in started], float)
+    n = len(started)
+    return {
+        "n_flows": len(flows),
+        "n_started": n,
+        "n_no_start": len(flows) - n,
+        "n_truncated": sum(f["status"] == "truncated" for f in flows),
+        "mean_mass": float(m.mean()) if n else float("nan"),
+        "se_mass": float(m.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan"),
+        "rate": float(m.sum() / T.sum()) if n and T.sum() > 0 else float("nan"),
+        "mean_clog_time": float(T.mean()) if n else float("nan"),
+        "pause_share": float(np.mean([f["n_pauses"] > 0 for f in started])) if n else float("nan"),
+        "mean_pauses": float(np.mean([f["n_pauses"] for f in started])) if n else float("nan"),
+    }
+
+
+def run_calibration(cfg: DEMConfig, *, n_flows: int, seed: int, echo=print) -> dict:
+    """Run ``n_flows`` flows in memory and return :func:`calibration_summary` plus CPU cost."""
+    h = VirtualHopper(cfg, np.random.default_rng(np.random.SeedSequence(seed)))
+    flows = []
+    cpu = 0.0
+    sim = 0.0
+    try:
+        h.fill()
+        for k in range(n_flows):
+            t = time.process_time()
+            r = h.run_flow(k)
+            cpu += time.process_time() - t
+            sim += r.summary["n_frames"] / cfg.protocol.fps
+            flows.append(r.summary)
+            if echo:
+                echo(json.dumps({k: r.summary[k] for k in ("flow_id", "status", "mass", "n_exits", "n_pauses",
+                                                           "n_pulses", "first_exit_frame", "last_exit_frame")}))
+    finally:
+        h.close()
+    s = calibration_summary(flows, cfg.protocol.fps)
+    s["cpu_per_sim_s"] = cpu / sim if sim else float("nan")
+    return s
+
+
+def _parse_set(items: list[str]) -> dict:
+    changes: dict = {}
+    for item in items:
+        key, _, val = item.partition("=")
+        sec, _, name = key.partition(".")
+        v = json.loads(val) if val[:1] in "[{\"tf" or val in ("true", "false") else float(val)
+        if isinstance(v, float) and v.is_integer() and name in ("n_grains", "max_pulses"):
+            v = int(v)
+        changes.setdefault(sec, {})[name] = v
+    return changes
+
+
+def main(argv=None) -> None:  # pragma: no cover - a script
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--flows", type=int, default=6)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--set", action="append", default=[], help="section.key=value (repeatable)")
+    a = ap.parse_args(argv)
+    changes = _parse_set(a.set)
+    cfg = default_dem_config().replace(**changes)
+    s = run_calibration(cfg, n_flows=a.flows, seed=a.seed)
+    print("SUMMARY", json.dumps({"set": changes, "seed": a.seed, **s}))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
