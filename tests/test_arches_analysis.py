@@ -224,3 +224,17 @@ def test_empty_and_unlabelled_tables():
     assert (c["n"] == 0).all() and c["mean"].isna().all()
     with pytest.raises(ParameterError, match="0 pauses and 0 clogs"):
         evaluate_classifiers(table, n_bootstrap=100)
+
+
+def test_predictor_round_trips_through_json(labelled):
+    import json
+
+    table, _ = labelled
+    model = ClogPredictor().fit(table)
+    direct = model._pipe.predict_proba(table[model.features].to_numpy(float))[:, 1]
+    np.testing.assert_allclose(model.predict_proba(table), direct, rtol=1e-12)
+    again = ClogPredictor.from_dict(json.loads(json.dumps(model.to_dict())))
+    np.testing.assert_allclose(again.predict_proba(table), direct, rtol=1e-12)
+    pd.testing.assert_series_equal(again.weights, model.weights)
+    with pytest.raises(ParameterError, match="not a ClogPredictor model"):
+        ClogPredictor.from_dict({"features": ["width"]})

@@ -95,6 +95,16 @@ def test_predict_clog_command(snapfile, tmp_path, capsys):
     assert rc == 0
     p = pd.read_csv(tmp_path / "p.csv")
     assert len(p) == 40 and p["p_clog"].between(0, 1).all()
+    # the same through a saved model
+    rc = main(["predict-clog", str(arches), "--bootstrap", "100", "--save-model", str(tmp_path / "m.json")])
+    assert rc == 0
+    capsys.readouterr()
+    rc = main(["predict-clog", str(tmp_path / "new.parquet"), "--model", str(tmp_path / "m.json"),
+               "--out", str(tmp_path / "p3.csv")])
+    assert rc == 0
+    np.testing.assert_allclose(pd.read_csv(tmp_path / "p3.csv")["p_clog"], p["p_clog"], rtol=1e-10)
+    rc = main(["predict-clog", str(tmp_path / "new.parquet"), "--model", str(tmp_path / "nope.json")])
+    assert rc == 2 and "no such file" in capsys.readouterr().err
     rc = main(["predict-clog", str(d / "snaps.csv")])
     assert rc == 2 and "run `hopperflow arches`" in capsys.readouterr().err
     # a snapshot table with the outlet: its first frames' arches are found, then predicted

@@ -238,6 +238,7 @@ class ClogPredictor:
         self.features = list(features)
         self.C = real("C", C, positive=True)
         self._pipe = None
+        self._loaded = None
 
     def fit(self, arches: pd.DataFrame) -> "ClogPredictor":
         """Fit on an arch table with known outcomes (status 'ok' rows); returns self."""
@@ -246,24 +247,65 @@ class ClogPredictor:
             raise ParameterError(f"the training arches need both pauses and clogs (status ok), got "
                                  f"{int((y == 0).sum())} pauses and {int(y.sum())} clogs")
         self._pipe = _pipeline("logistic", self.C, 0).fit(X, y)
+        self._loaded = None
         return self
-
-    def _need(self):
-        if self._pipe is None:
-            raise AttributeError("the predictor is not fitted: call fit() first")
-        return self._pipe
 
     @property
     def weights(self) -> pd.Series:
         """Coefficients on the standardised features (positive: towards a clog) and the intercept."""
-        est = self._need()[-1]
-        return pd.Series(np.append(est.coef_.ravel(), est.intercept_.ravel()[0]), index=self.features + ["intercept"])
+        params = self._params()
+        return pd.Series(np.append(params["coef"], params["intercept"]), index=self.features + ["intercept"])
 
     def predict_proba(self, arches: pd.DataFrame) -> np.ndarray:
         """P(clog) for every row of an arch table; NaN where no arch was found (status not 'ok')."""
-        pipe = self._need()
+        params = self._params()
         sel, X, _ = _design(arches, self.features, labelled=False)
         p = np.full(len(arches), np.nan)
         if X.shape[0]:
-            p[sel] = pipe.predict_proba(X)[:, 1]
+            X = np.where(np.isnan(X), params["median"], X)
+            z = (X - params["mean"]) / params["scale"]
+            from scipy.special import expit
+
+            p[sel] = expit(z @ params["coef"] + params["intercept"])
         return p
+
+    def _params(self) -> dict:
+        if self._pipe is None and getattr(self, "_loaded", None) is None:
+            raise AttributeError("the predictor is not fitted: call fit() first")
+        if self._pipe is None:
+            return self._loaded
+        imp, sc, est = self._pipe[0], self._pipe[1], self._pipe[-1]
+        return {"median": np.asarray(imp.statistics_, float), "mean": np.asarray(sc.mean_, float),
+                "scale": np.asarray(sc.scale_, float), "coef": np.asarray(est.coef_, float).ravel(),
+                "intercept": float(est.intercept_.ravel()[0])}
+
+    def to_dict(self) -> dict:
+        """The fitted model as plain numbers (JSON-able): features, imputer medians, scaler mean and
+        scale, coefficients, intercept.  Predicting from it needs no scikit-learn."""
+        params = self._params()
+        return {"model": "logistic", "positive_class": "clog", "features": list(self.features), "C": self.C,
+                **{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in params.items()}}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ClogPredictor":
+        """Rebuild a fitted predictor from :meth:`to_dict` output.
+
+        Examples
+        --------
+        >>> d = {"features": ["width"], "C": 1.0, "median": [30.0], "mean": [30.0], "scale": [2.0],
+        ...      "coef": [-1.0], "intercept": 0.0}
+        >>> p = ClogPredictor.from_dict(d).predict_proba(pd.DataFrame({"status": ["ok"], "width": [30.0]}))
+        >>> float(p[0])
+        0.5
+        """
+        try:
+            feats = list(data["features"])
+            params = {k: np.asarray(data[k], float) for k in ("median", "mean", "scale", "coef")}
+            params["intercept"] = float(data["intercept"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ParameterError(f"not a ClogPredictor model: {exc!r}") from None
+        if any(v.shape != (len(feats),) for v in params.values() if isinstance(v, np.ndarray)):
+            raise ParameterError(f"not a ClogPredictor model: parameter lengths differ from {len(feats)} features")
+        out = cls(features=feats, C=data.get("C", 1.0))
+        out._loaded = params
+        return out

@@ -162,6 +162,10 @@ def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_ang
 @click.argument("arches", type=click.Path(dir_okay=False))
 @click.option("--train", "train_path", type=click.Path(dir_okay=False), default=None,
               help="Labelled arch table to fit on; without it, ARCHES is cross-validated.")
+@click.option("--model", "model_path", type=click.Path(dir_okay=False), default=None,
+              help="A model saved with --save-model to predict ARCHES with (instead of --train).")
+@click.option("--save-model", "save_model", type=click.Path(dir_okay=False), default=None,
+              help="Save the logistic model fitted on TRAIN (or, without --train, on all of ARCHES) as JSON.")
 @click.option("--features", default=None, help="Comma-separated feature columns (default: "
               "n_grains,width,height,angle_min,angle_std,angle_max,n_defects,aspect_ratio).")
 @click.option("--folds", type=int, default=5, show_default=True, help="Stratified cross-validation folds.")
@@ -176,11 +180,12 @@ def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_ang
               help="With a snapshot table: meta.json of a virtual-hopper run for the outlet.")
 @click.option("--y-up", is_flag=True, help="With a snapshot table: coordinates have y up.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def predict_clog(arches, train_path, features, folds, bootstrap, seed, out_path, outlet_center, outlet_width,
-                 meta_path, y_up, as_json):
+def predict_clog(arches, train_path, model_path, save_model, features, folds, bootstrap, seed, out_path,
+                 outlet_center, outlet_width, meta_path, y_up, as_json):
     """Probability that each stop in ARCHES (an arch table) is a permanent clog, from its arch.
 
-    With --train, a logistic regression fitted on TRAIN predicts ARCHES (the early warning).
+    With --train (or a model saved by --save-model, --model), a logistic regression fitted on
+    labelled stops predicts ARCHES (the early warning).
     Without, ARCHES (with known outcomes) is cross-validated: ROC AUC with a confidence interval
     and the weights, for a logistic regression and a linear SVM.  ARCHES may also be a snapshot
     table when the outlet is given (--outlet-center/--outlet-width or --meta): the arch in each
@@ -202,8 +207,19 @@ def predict_clog(arches, train_path, features, folds, bootstrap, seed, out_path,
     else:
         table = read_arch_table(arches)
     summary: dict = {}
-    if train_path is not None:
+    if train_path is not None and model_path is not None:
+        raise ParameterError("give --train or --model, not both")
+    model = None
+    if model_path is not None:
+        try:
+            model = ClogPredictor.from_dict(json.loads(Path(model_path).read_text()))
+        except FileNotFoundError:
+            raise DataFileError(f"{model_path}: no such file") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise DataFileError(f"{model_path}: not a JSON model ({exc})".splitlines()[0]) from None
+    elif train_path is not None:
         model = ClogPredictor(features=feats).fit(read_arch_table(train_path))
+    if model is not None:
         p = model.predict_proba(table)
         out = table[["event_id", "frame", "status"]].copy() if "frame" in table.columns else \
             table[["event_id", "status"]].copy()
@@ -223,6 +239,11 @@ def predict_clog(arches, train_path, features, folds, bootstrap, seed, out_path,
                    "confidence": logi.confidence,
                    "models": {m: {"auc": r.auc, "auc_ci": list(r.auc_ci), "weights": r.weights.to_dict()}
                               for m, r in reports.items()}}
+    if save_model is not None:
+        fitted = model if model is not None else ClogPredictor(features=feats).fit(table)
+        with atomic_path(Path(save_model)) as tmp:
+            tmp.write_text(json.dumps(fitted.to_dict(), indent=2))
+        summary["model_saved"] = str(save_model)
     if out_path is not None:
         path = Path(out_path)
         if path.suffix.lower() not in (".parquet", ".pq", ".csv"):
