@@ -238,3 +238,17 @@ def test_predictor_round_trips_through_json(labelled):
     pd.testing.assert_series_equal(again.weights, model.weights)
     with pytest.raises(ParameterError, match="not a ClogPredictor model"):
         ClogPredictor.from_dict({"features": ["width"]})
+
+
+def test_duration_correlation(labelled):
+    from hopperflow.arches import duration_correlation
+
+    table, _ = labelled
+    # synthetic pause durations are drawn independently of the arch: no correlation beyond noise
+    c = duration_correlation(table).set_index("feature")
+    n = int(c["n"].iloc[0])
+    assert n > 80 and (c["rho"].abs() < 3.5 / math.sqrt(n - 1)).all()
+    # a duration that grows with the width is found
+    t = table.copy()
+    t["pause_duration"] = np.where(t["outcome"] == "pause", t["width"] - t["width"].min(), np.nan)
+    assert duration_correlation(t, features=["width"])["rho"].iloc[0] == pytest.approx(1.0)

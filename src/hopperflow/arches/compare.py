@@ -13,7 +13,7 @@ from scipy import stats
 
 from ..errors import ParameterError, SchemaError
 
-__all__ = ["compare_features", "contrast_features", "attach_pause_durations", "FIG4_FEATURES"]
+__all__ = ["compare_features", "contrast_features", "duration_correlation", "attach_pause_durations", "FIG4_FEATURES"]
 
 #: The four features of Fig. 4(c)-(d).
 FIG4_FEATURES: tuple[str, ...] = ("angle_min", "angle_std", "width", "height")
@@ -135,6 +135,43 @@ def contrast_features(arches: pd.DataFrame, *, features=FIG4_FEATURES) -> pd.Dat
                      float(xc.mean()) if xc.size else np.nan, diff, se, t, p, eff))
     return pd.DataFrame(rows, columns=["feature", "n_pause", "n_clog", "mean_pause", "mean_clog", "difference", "se",
                                        "t", "p_value", "effect_size"])
+
+
+def duration_correlation(arches: pd.DataFrame, *, features=FIG4_FEATURES) -> pd.DataFrame:
+    """Spearman rank correlation of each feature with pause duration, over the pauses.
+
+    The paper finds the features of pause arches independent of how long the pause lasts (they do
+    not drift towards those of clogs); a correlation near zero says so quantitatively.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per feature: ``feature, n`` (pauses with a finite feature and duration), ``rho``,
+        ``p_value`` (two-sided; NaN for fewer than 3 pauses).
+
+    Examples
+    --------
+    >>> a = pd.DataFrame({"status": "ok", "outcome": "pause", "width": [1.0, 2.0, 3.0, 4.0],
+    ...                   "pause_duration": [0.1, 0.4, 0.2, 0.9]})
+    >>> round(float(duration_correlation(a, features=["width"])["rho"].iloc[0]), 6)
+    0.8
+    """
+    features = list(features)
+    a = _usable(arches, features)
+    if "pause_duration" not in a.columns:
+        raise SchemaError("arch table: column 'pause_duration' is needed (see attach_pause_durations)")
+    p = a[a["outcome"] == "pause"]
+    rows = []
+    for f in features:
+        x = p[f].to_numpy(float)
+        t = p["pause_duration"].to_numpy(float)
+        m = np.isfinite(x) & np.isfinite(t)
+        if m.sum() >= 3 and np.ptp(x[m]) > 0 and np.ptp(t[m]) > 0:
+            res = stats.spearmanr(x[m], t[m])
+            rows.append((f, int(m.sum()), float(res.statistic), float(res.pvalue)))
+        else:
+            rows.append((f, int(m.sum()), float("nan"), float("nan")))
+    return pd.DataFrame(rows, columns=["feature", "n", "rho", "p_value"])
 
 
 def attach_pause_durations(arches: pd.DataFrame, events: pd.DataFrame) -> pd.DataFrame:
