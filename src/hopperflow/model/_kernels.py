@@ -70,7 +70,7 @@ def rng_seed(s, key0, key1, index):
         s[0] = _GOLDEN
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _next(s):
     s0 = s[0]
     s3 = s[3]
@@ -87,7 +87,7 @@ def _next(s):
     return result
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def rng_uniform(s):
     """A uniform number in (0, 1] (53 random bits)."""
     return (float(_next(s) >> _U11) + 1.0) * _TWO53
@@ -124,14 +124,14 @@ _U32 = np.uint64(32)
 _U127 = np.uint64(127)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _int32_hi(r):
     # the upper 32 bits of a 64-bit draw as a signed integer
     v = np.int64(r >> _U32)
     return v - 4294967296 if v >= 2147483648 else v
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def rng_normal(s, cache):
     """A standard normal number (128-layer ziggurat, Marsaglia & Tsang 2000): the layer from the
     low 7 bits and the abscissa from the high 32 bits of one 64-bit draw.  ``cache`` is unused
@@ -205,8 +205,11 @@ def _gamma_int(s, n):
 # the model
 # --------------------------------------------------------------------------------------------
 # layout of the parameter vector P
-P_X0, P_TAU0, P_DELTA, P_EPS, P_R0, P_R1, P_R10, P_PSI, P_A, P_B, P_E = range(11)
-N_P = 11
+# (P_CF = 1/(tau0 x0^2), P_INVX0 = 1/x0, P_R0U = r0/x0, P_R1U = r1/x0, P_TWOB = 2/b: precomputed
+# so that the hot loop multiplies instead of dividing)
+(P_X0, P_TAU0, P_DELTA, P_EPS, P_R0, P_R1, P_R10, P_PSI, P_A, P_B, P_E, P_CF, P_INVX0, P_R0U, P_R1U,
+ P_TWOB) = range(16)
+N_P = 16
 # layout of the settings vector S
 (S_FPS, S_NSUB, S_M, S_XB, S_WZERO, S_LMIN, S_LEND, S_KMAX, S_SCHEME, S_CAP, S_FCAP, S_STORE,
  S_TABLO, S_TABHI, S_MMIN) = range(15)
@@ -224,12 +227,12 @@ LAM_REGION = 16.0
 KAPPA = 4.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def psi_value(x, P, table, tlo, thi):
     code = int(P[P_PSI])
     if code == 0:
         return 1.0
-    u = x / P[P_X0]
+    u = x * P[P_INVX0]
     if code == 1:
         return math.exp(P[P_A] * (u - 1.0))
     if code == 2:
@@ -247,11 +250,10 @@ def psi_value(x, P, table, tlo, thi):
     return table[i] * (1.0 - w) + table[i + 1] * w
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def drift_factor(x, P, table, tlo, thi):
     """h(x) with f(x) = x h(x) = -x^2 (x - x0) Psi(x) / (tau0 x0^2); 1/s."""
-    x0 = P[P_X0]
-    return -x * (x - x0) * psi_value(x, P, table, tlo, thi) / (P[P_TAU0] * x0 * x0)
+    return -x * (x - P[P_X0]) * psi_value(x, P, table, tlo, thi) * P[P_CF]
 
 
 @njit(cache=True)
@@ -315,21 +317,19 @@ def _ll_step(x, shift, hs, b, P, table, tlo, thi, s, cache):
     return z * z - shift
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _lamperti_drift(z, shift, b, P, table, tlo, thi):
     # z = sqrt(2 w / b), w = x + shift; dz = mu(z) dt + dW with mu = (f(x) - b/2) / sigma(x)
-    w = 0.5 * b * z * z
-    x = w - shift
-    sig = b * z  # sqrt(2 b w)
-    return (x * drift_factor(x, P, table, tlo, thi) - 0.5 * b) / sig
+    x = 0.5 * b * z * z - shift
+    return (x * drift_factor(x, P, table, tlo, thi) - 0.5 * b) / (b * z)  # sigma = sqrt(2 b w) = b z
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _heun_step(x, shift, hs, b, P, table, tlo, thi, s, cache):
     """Step far from x = 0 in the Lamperti variable z = sqrt(2 (x + shift) / b), where the noise
     is additive: the explicit weak order-2 (stochastic Heun) scheme for additive noise.
     Returns NaN if the predictor leaves z > 0 (the caller then falls back)."""
-    z = math.sqrt(2.0 * (x + shift) / b)
+    z = math.sqrt((x + shift) * P[P_TWOB])
     dw = math.sqrt(hs) * rng_normal(s, cache)
     mu = _lamperti_drift(z, shift, b, P, table, tlo, thi)
     zp = z + mu * hs + dw
@@ -341,7 +341,7 @@ def _heun_step(x, shift, hs, b, P, table, tlo, thi, s, cache):
     return 0.5 * b * zn * zn - shift
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _heun_additive(x, hs, P, table, tlo, thi, s, cache):
     """Stochastic Heun step (weak order 2) for y = 1, x < 0, where the noise is additive."""
     dw = math.sqrt(2.0 * P[P_EPS] * hs) * rng_normal(s, cache)
@@ -350,15 +350,14 @@ def _heun_additive(x, hs, P, table, tlo, thi, s, cache):
     return x + 0.5 * (f + xp * drift_factor(xp, P, table, tlo, thi)) * hs + dw
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def rate(x, y, P):
     """Switching rate out of the current mode y at flow rate x; 1/s."""
     if x <= 0.0:
         return 0.0
-    u = x / P[P_X0]
     if y == 0:
-        return P[P_R0] * u
-    return P[P_R10] + P[P_R1] * u
+        return P[P_R0U] * x
+    return P[P_R10] + P[P_R1U] * x
 
 
 @njit(cache=True)
@@ -387,7 +386,7 @@ def _cir_step(x, shift, hs, k, b, s, cache):
     return 2.0 * c * _gamma_int(s, n) - shift
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _em_step(x, y, hs, P, table, tlo, thi, s, cache):
     f = x * drift_factor(x, P, table, tlo, thi)
     g = P[P_B] * x if x > 0.0 else 0.0
@@ -620,7 +619,7 @@ def _trajectory(gid, key0, key1, P, S, table, o_start, o_len, o_mass, f_mass, f_
                     if x <= 0.0:
                         d = -x * inv_sig0
                     else:
-                        d = math.sqrt(2.0 * (x + e_shift) / b) - z0
+                        d = math.sqrt((x + e_shift) * P[P_TWOB]) - z0
                     q = d / KAPPA
                     qq = q * q / h1
                     u = m_big if qq >= m_big else int(qq)

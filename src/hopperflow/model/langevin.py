@@ -154,6 +154,11 @@ def _param_vector(params: LangevinParams) -> tuple[np.ndarray, np.ndarray]:
     P[K.P_A] = params.psi_a
     P[K.P_B] = params.delta / params.x0
     P[K.P_E] = params.eps / P[K.P_B]
+    P[K.P_CF] = 1.0 / (params.tau0 * params.x0**2)
+    P[K.P_INVX0] = 1.0 / params.x0
+    P[K.P_R0U] = params.r0 / params.x0
+    P[K.P_R1U] = params.r1 / params.x0
+    P[K.P_TWOB] = 2.0 / P[K.P_B]
     if params.psi_code == 3:
         u = np.linspace(_TAB_LO, _TAB_HI, _TAB_N)
         table = np.ascontiguousarray(params.psi_of(u * params.x0), dtype=float)
