@@ -36,7 +36,7 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=400)
     ap.add_argument("--grains", type=int, default=1000, help="bulk grains per frame (plus the arch)")
     ap.add_argument("--reference-frames", type=int, default=40)
-    ap.add_argument("--definition", default="contact", choices=["contact", "mutual_stability"])
+    ap.add_argument("--definition", default="both", choices=["contact", "mutual_stability", "both"])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--seed", type=int, default=2024)
     args = ap.parse_args(argv)
@@ -49,7 +49,15 @@ def main(argv=None):
     outlet = Outlet(center=(500.0, 400.0), width=D)
     frames = [(g["x"].to_numpy(), g["y"].to_numpy(), g["diameter"].to_numpy(), g["particle"].to_numpy())
               for _, g in snaps.groupby("event_id", sort=True)]
-    finder = ArchFinder(outlet, definition=args.definition)
+    definitions = ["contact", "mutual_stability"] if args.definition == "both" else [args.definition]
+    ok = True
+    for definition in definitions:
+        ok &= run_one(definition, frames, snaps, truth, outlet, D, args)
+    return 0 if ok else 1
+
+
+def run_one(definition, frames, snaps, truth, outlet, D, args) -> bool:
+    finder = ArchFinder(outlet, definition=definition)
 
     def ours():
         for x, y, d, p in frames:
@@ -57,18 +65,18 @@ def main(argv=None):
             arch_features(a.u, a.v, a.diameter, outlet_width=D)
 
     t_ours = best_of(ours, args.repeat)
-    t_table = best_of(lambda: find_arches(snaps, outlet, definition=args.definition), args.repeat)
+    t_table = best_of(lambda: find_arches(snaps, outlet, definition=definition), args.repeat)
     sub = frames[: args.reference_frames]
 
     def reference():
         for x, y, d, p in sub:
-            a = find_arch_allpairs(x, y, d, outlet, particle=p, definition=args.definition)
+            a = find_arch_allpairs(x, y, d, outlet, particle=p, definition=definition)
             arch_features(a.u, a.v, a.diameter, outlet_width=D)
 
     t_ref = best_of(reference, 1)
     agree = sum(
         finder.compute(x, y, d, p).particles.tolist()
-        == find_arch_allpairs(x, y, d, outlet, particle=p, definition=args.definition).particles.tolist()
+        == find_arch_allpairs(x, y, d, outlet, particle=p, definition=definition).particles.tolist()
         for x, y, d, p in sub)
     found = [finder.compute(x, y, d, p) for x, y, d, p in frames]
     n_ok = sum(a.ok for a in found)
@@ -77,7 +85,7 @@ def main(argv=None):
     fps_ours = len(frames) / t_ours
     fps_table = len(frames) / t_table
     fps_ref = len(sub) / t_ref
-    print(f"definition: {args.definition}; arches found in {n_ok}/{len(frames)} frames, "
+    print(f"\ndefinition: {definition}; arches found in {n_ok}/{len(frames)} frames, "
           f"{n_true} equal to the constructed arch")
     print(f"ours, ArchFinder + features (arrays):   {fps_ours:9.1f} frames/s")
     print(f"ours, find_arches on the table (e2e):   {fps_table:9.1f} frames/s")
@@ -85,6 +93,7 @@ def main(argv=None):
     print(f"ratio ours / reference:                 {fps_ours / fps_ref:9.1f} x "
           f"(end to end: {fps_table / fps_ref:.1f} x); same arch in {agree}/{len(sub)} frames")
     print(f"target >= 1000 frames/s: {'met' if fps_ours >= 1000 else 'NOT met'} (one process)")
+    return agree == len(sub)
     return 0
 
 

@@ -438,57 +438,66 @@ def _mutual_stability_chain(u, v, r, nbrs, sup):
     LEFT, RIGHT = -1, -2  # support ids
     left_on, lfu, lfv, _ = sup[-1]
     right_on, rfu, rfv, _ = sup[1]
+    uu, vv, rr = u.tolist(), v.tolist(), r.tolist()
+    # every contact of every grain, once: (id, side, downwardness, contact point u, v, straight below)
+    contacts = []
+    for a in range(n):
+        ua, va = uu[a], vv[a]
+        cont = []
+        for b in nbrs[a]:
+            w = rr[a] / (rr[a] + rr[b])
+            cu, cv = ua + w * (uu[b] - ua), va + w * (vv[b] - va)
+            du, dv = cu - ua, cv - va
+            if du != 0.0:
+                cont.append((b, -1 if du < 0 else 1, dv / math.hypot(du, dv), cu, cv, False))
+        for on, fu, fv, cid, side in ((left_on, lfu, lfv, LEFT, -1), (right_on, rfu, rfv, RIGHT, 1)):
+            if on[a]:
+                cu, cv = float(fu[a]), float(fv[a])
+                du, dv = cu - ua, cv - va
+                # a support acts on its own side; a grain standing on a flat one needs nothing else
+                below = abs(du) <= 1e-9 * rr[a] and dv < 0
+                cont.append((cid, side, dv / math.hypot(du, dv), cu, cv, below))
+        contacts.append(cont)
     s_left = np.full(n, -3, np.int64)
     s_right = np.full(n, -3, np.int64)
-    alive = np.ones(n, bool)
-    # a grain that normal forces cannot hold is removed and bears no load; repeat until none is
-    changed = True
-    while changed:
-        changed = False
-        for a in range(n):
-            if not alive[a]:
+    alive = [True] * n
+
+    def supports(a):
+        best = {-1: None, 1: None}
+        for cid, side, down, cu, cv, _ in contacts[a]:
+            if cid >= 0 and not alive[cid]:
                 continue
-            ua, va = u[a], v[a]
-            cont = []  # (id, contact point u, contact point v)
-            for b in nbrs[a]:
-                if alive[b]:
-                    w = r[a] / (r[a] + r[b])
-                    cont.append((b, ua + w * (u[b] - ua), va + w * (v[b] - va)))
-            if left_on[a]:
-                cont.append((LEFT, lfu[a], lfv[a]))
-            if right_on[a]:
-                cont.append((RIGHT, rfu[a], rfv[a]))
-            best = {-1: None, 1: None}
-            for cid, cu, cv in cont:
-                du, dv = cu - ua, cv - va
-                if cid == LEFT or cid == RIGHT:
-                    side = -1 if cid == LEFT else 1  # a support acts on its own side (a floor: straight down)
-                elif du == 0.0:
-                    continue
-                else:
-                    side = -1 if du < 0 else 1
-                down = dv / math.hypot(du, dv)  # sine of the contact direction: -1 straight down
-                if best[side] is None or down < best[side][0]:
-                    best[side] = (down, cid, cu, cv)
-            for side in (-1, 1):
-                if best[side] is None:
-                    # a grain standing on a flat support (contact straight below) needs nothing else
-                    for cid, cu, cv in cont:
-                        if cid < 0 and abs(cu - ua) <= 1e-9 * r[a] and cv < va:
-                            best[side] = (-1.0, cid, cu, cv)
-            stable = best[-1] is not None and best[1] is not None
-            if stable:
-                _, lid, lu, lv = best[-1]
-                _, rid, ru, rv = best[1]
-                # normal forces alone hold the grain: its centre lies above the line through the contacts
-                stable = (ua - lu) * (va - rv) - (va - lv) * (ua - ru) > 0
-            if stable:
-                s_left[a] = lid
-                s_right[a] = rid
-            else:
-                alive[a] = False
-                s_left[a] = s_right[a] = -3
-                changed = True
+            if best[side] is None or down < best[side][0]:
+                best[side] = (down, cid, cu, cv)
+        for side in (-1, 1):
+            if best[side] is None:
+                for cid, _, down, cu, cv, below in contacts[a]:
+                    if below:
+                        best[side] = (down, cid, cu, cv)
+        if best[-1] is None or best[1] is None:
+            return None
+        _, lid, lu, lv = best[-1]
+        _, rid, ru, rv = best[1]
+        ua, va = uu[a], vv[a]
+        # normal forces alone hold the grain: its centre lies above the line through the contacts
+        if (ua - lu) * (va - rv) - (va - lv) * (ua - ru) <= 0:
+            return None
+        return lid, rid
+
+    # a grain that normal forces cannot hold is removed and bears no load; its neighbours are
+    # looked at again, until no grain is removed
+    queue = list(range(n - 1, -1, -1))
+    while queue:
+        a = queue.pop()
+        if not alive[a]:
+            continue
+        res = supports(a)
+        if res is None:
+            alive[a] = False
+            s_left[a] = s_right[a] = -3
+            queue.extend(b for b in nbrs[a] if alive[b])
+        else:
+            s_left[a], s_right[a] = res
     cands = []
     for a in np.flatnonzero(s_left == LEFT):
         chain = [int(a)]
