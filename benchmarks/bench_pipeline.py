@@ -45,7 +45,7 @@ def bench_tracks(quick: bool):
     def ours():
         return ejected_mass(validate_tracks(tracks, rec.meta), rec.meta)
 
-    t_ours, m_ours = _timeit(ours)
+    t_ours, m_ours = _timeit(ours, repeat=5)
     sub_flows = [0]
     sub = validate_tracks(tracks[tracks.flow_id.isin(sub_flows)], rec.meta)
     t_ref, m_ref = _timeit(lambda: ejected_mass_reference(sub, rec.meta), repeat=1)
@@ -183,10 +183,15 @@ def bench_ensemble(quick: bool):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a tenth of the sizes")
+    ap.add_argument("--part", choices=["tracks", "ensemble", "all"], default="all", help="which benchmark to run")
     args = ap.parse_args()
-    print(f"cores visible: {os.cpu_count()}, numba threads: {__import__('numba').get_num_threads()}")
-    bench_tracks(args.quick)
-    bench_ensemble(args.quick)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"cores visible: {os.cpu_count()}, numba threads: {__import__('numba').get_num_threads()}, "
+          f"load average {load:.1f} (timings are best of repeats; a loaded machine reads slower)")
+    if args.part in ("tracks", "all"):
+        bench_tracks(args.quick)
+    if args.part in ("ensemble", "all"):
+        bench_ensemble(args.quick)
 
 
 if __name__ == "__main__":

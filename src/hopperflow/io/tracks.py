@@ -578,8 +578,9 @@ def validate_tracks(tracks: pd.DataFrame, meta, *, source: str = "tracks", on_er
     ref = np.asarray(meta.diameters, float)
     cls = np.empty(n, np.int64)
     badbits = np.empty(n, np.int8)
-    _scan(np.ascontiguousarray(frame), xy["x"], xy["y"], d, ref, np.sqrt(ref[1:] * ref[:-1]),
-          meta.diameter_tolerance, meta.pixel_scale, cls, badbits)
+    box = np.zeros(4)
+    n_dec, n_back = _scan(np.ascontiguousarray(frame), xy["x"], xy["y"], d, ref, np.sqrt(ref[1:] * ref[:-1]),
+                          meta.diameter_tolerance, meta.pixel_scale, cls, badbits, np.ascontiguousarray(flow), box)
     anybad = badbits.any()
     if anybad:
         flag((badbits & 1) != 0, lambda p: f"{source}: row {rows[p]}: column 'frame' must be a non-negative integer, "
@@ -628,8 +629,13 @@ def validate_tracks(tracks: pd.DataFrame, meta, *, source: str = "tracks", on_er
     }, copy=False)
     fid = out["flow_id"].to_numpy()
     fr = out["frame"].to_numpy()
-    box = np.zeros(4)
-    unsorted_flow, first_back = _order_and_box(fid, fr, x, y, box) if len(out) else (False, -1)
+    if problems:  # the scan saw the rows of skipped flows as well
+        box = np.zeros(4)
+        unsorted_flow, first_back = _order_and_box(fid, fr, x, y, box) if len(out) else (False, -1)
+    elif n_dec or n_back:
+        unsorted_flow, first_back = _order_and_box(fid, fr, x, y, np.zeros(4))
+    else:
+        unsorted_flow, first_back = False, -1
     if check_outlet and len(out):
         check_outlet_in_view(box[:2], box[2:], meta, source=source)
     if len(out) > 1:
@@ -676,14 +682,35 @@ def _order_and_box(fid, fr, x, y, box):
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
-def _scan(frame, x, y, diam, ref, cuts, tol, scale, cls, bad):
+def _scan(frame, x, y, diam, ref, cuts, tol, scale, cls, bad, fid, box):
     """One pass over the rows: class index of each diameter and a bit mask of row defects.
 
     bad bits: 1 frame not a non-negative integer, 2 x not finite, 4 y not finite, 8 no class.
+    box gets xmin, xmax, ymin, ymax (finite values); returns (rows where flow_id decreases, rows
+    whose frame goes back within their flow).
     """
     n = len(x)
     nc = len(ref)
+    x0 = np.inf
+    x1 = -np.inf
+    y0 = np.inf
+    y1 = -np.inf
+    n_dec = 0
+    n_back = 0
     for i in numba.prange(n):
+        if i > 0:
+            if fid[i] < fid[i - 1]:
+                n_dec += 1
+            elif fid[i] == fid[i - 1] and frame[i] < frame[i - 1]:
+                n_back += 1
+        xi = x[i]
+        yi = y[i]
+        if math.isfinite(xi):
+            x0 = min(x0, xi)
+            x1 = max(x1, xi)
+        if math.isfinite(yi):
+            y0 = min(y0, yi)
+            y1 = max(y1, yi)
         b = 0
         f = frame[i]
         if not (f >= 0) or f != math.floor(f):
@@ -704,6 +731,11 @@ def _scan(frame, x, y, diam, ref, cuts, tol, scale, cls, bad):
                 b |= 8
         cls[i] = k
         bad[i] = b
+    box[0] = x0
+    box[1] = x1
+    box[2] = y0
+    box[3] = y1
+    return n_dec, n_back
 
 
 def _numeric(col: pd.Series, dtype=None) -> np.ndarray:
