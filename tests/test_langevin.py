@@ -222,3 +222,19 @@ def test_params_type_is_checked():
     with pytest.raises(ParameterError, match="params"):
         simulate({"x0": 1}, 3, seed=1)
     assert isinstance(P, LangevinParams)
+
+
+@pytest.mark.parametrize("change, kwargs", [
+    ({"psi": "quadratic", "psi_params": {"a": 2.0}}, {}),
+    ({"r10": 2.0}, {}),
+    ({"eps": 1e-3}, {}),
+    ({"eps": 5000.0}, {}),
+    ({"delta": 500.0}, {"t_max": 5.0}),
+    ({}, {"fps": 20.0, "min_pause": 0.2}),
+    ({}, {"scheme": "em", "dt": 1e-3}),
+])
+def test_unusual_parameters_give_valid_tables(change, kwargs):
+    res = simulate(P.replace(**change), 40, seed=13, **kwargs)
+    ev = validate_events(res.events)
+    assert ev["flow_id"].nunique() == 40
+    assert np.isfinite(ev[["start", "duration", "mass"]].to_numpy()).all()
