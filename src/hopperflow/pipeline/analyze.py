@@ -397,12 +397,21 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
     report = PipelineReport(source=source)
     kw = dict(link_distance=link_distance, link_max_gap=link_max_gap)
     has_flow_id = None
+    mass = None
     if isinstance(tracks, pd.DataFrame) or chunk_rows is None:
         df = tracks if isinstance(tracks, pd.DataFrame) else read_tracks(tracks, columns=columns, key=key)
         has_flow_id = "flow_id" in df.columns or (columns or {}).get("flow_id") in df.columns
         canon = validate_tracks(df, meta, source=source, on_error=on_error, report=report)
         mass = ejected_mass(canon, meta, source=source, max_missing_frames=max_missing_frames, report=report, **kw)
         report.n_rows = len(df)
+    else:
+        head = next(iter(iter_tracks(tracks, by="frame", chunk_rows=1, columns=columns, key=key)), None)
+        has_flow_id = head is not None and "flow_id" in head.columns
+        if by == "flow" and not has_flow_id:
+            report.note(f"{source}: no flow_id column, so the file is one recording: read by frame range")
+            by = "frame"
+    if mass is not None:
+        pass
     elif by == "flow":
         parts = []
         first = True
@@ -424,9 +433,6 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
     else:
         raise ParameterError(f"parameter 'by' must be 'flow' or 'frame', got {by!r}")
     if split is None:
-        if has_flow_id is None:
-            head = next(iter(iter_tracks(tracks, by="frame", chunk_rows=1, columns=columns, key=key)), None)
-            has_flow_id = head is not None and "flow_id" in head.columns
         split = not has_flow_id
     if split:
         mass = split_recordings(mass, meta.fps, starts=starts, w_zero=w_zero, min_pause=min_pause,
