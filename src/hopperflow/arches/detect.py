@@ -327,6 +327,7 @@ def _find(x, y, d, ids, outlet: Outlet, definition: str, ctol: float, otol: floa
     if not left_on.any() or not right_on.any():
         which = "left" if not left_on.any() else "right"
         return _fail("no_arch", f"no grain rests on the {which} support near the outlet", outlet, definition)
+    radius = radius if local else float("inf")
 
     nbrs: list[list[int]] = [[] for _ in range(n)]
     for a, b in zip(i.tolist(), j.tolist()):
@@ -338,6 +339,8 @@ def _find(x, y, d, ids, outlet: Outlet, definition: str, ctol: float, otol: floa
     else:
         chain, status, detail = _mutual_stability_chain(u, v, r, nbrs, sup)
     if status != "ok":
+        if status == "no_arch" and local:
+            detail += f" within {radius:.4g} of the outlet centre (search_radius)"
         return _fail(status, detail, outlet, definition)
 
     chain = np.asarray(chain, np.int64)
