@@ -186,3 +186,21 @@ def test_bad_input_names_the_problem():
         segment(pd.DataFrame({"flow_id": [0]}))
     empty = segment([], fps=FPS)
     assert len(empty) == 0 and "censored" in empty.columns
+
+
+def test_chunking_and_segment_buffer_overflow_do_not_change_the_result(monkeypatch):
+    import hopperflow.events as E
+
+    rng = np.random.default_rng(8)
+    series = []
+    for _ in range(10):
+        pieces = []
+        for _ in range(rng.integers(1, 6)):
+            pieces += [(float(rng.uniform(30, 150)), int(rng.integers(20, 100))), (0.0, int(rng.integers(20, 200)))]
+        pieces += [(80.0, 50), (0.0, 660)]
+        series.append(_mass(pieces))
+    ref = segment(series, fps=FPS)
+    monkeypatch.setattr(E, "_SEG_ROWS", 2)
+    monkeypatch.setattr(E, "_SEG_CHUNK", 3)
+    pd.testing.assert_frame_equal(segment(series, fps=FPS), ref)
+    assert ref.groupby("flow_id").size().max() > 2

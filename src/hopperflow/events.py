@@ -446,8 +446,6 @@ def segment(series, *, fps: float = 130.0, w_zero: float = DEFAULT_W_ZERO,
     >>> ev[["kind", "start", "duration", "mass"]].round(2).values.tolist()
     [['flow', 0.0, 1.02, 100.0], ['pause', 1.02, 0.97, 0.0], ['flow', 1.99, 0.53, 50.0]]
     """
-    from .model import _kernels as K
-
     seg = _segment_settings(fps, w_zero, min_pause, end_quiet, min_flow_mass)
     mass, offs, ids = _as_series_list(series, flow_id, offsets, source)
     bad = ~np.isfinite(mass)
@@ -458,10 +456,31 @@ def segment(series, *, fps: float = 130.0, w_zero: float = DEFAULT_W_ZERO,
     n = offs.size - 1
     if n == 0:
         return validate_events(empty_events(censored=True), source=source)
-    lengths = np.diff(offs)
-    # segments per flow are at most about 2 * frames / (l_min + 1) + 2
-    cap = int(min(int(lengths.max(initial=0)) + 2, 2 * int(lengths.max(initial=0)) // (seg["l_min"] + 1) + 4))
-    cap = max(cap, 2)
+    mass = np.ascontiguousarray(mass)
+    parts = []
+    for lo in range(0, n, _SEG_CHUNK):
+        hi = min(n, lo + _SEG_CHUNK)
+        off = offs[lo:hi + 1]
+        nseg, st, ln, ms, cens = _segment_arrays(mass[off[0]:off[-1]], off - off[0], seg, _SEG_ROWS)
+        extra = {}
+        for i in np.flatnonzero(nseg > _SEG_ROWS):
+            # a flow with more segments than the buffer holds: segment it again with room enough
+            o = off[i:i + 2] - off[0]
+            one = _segment_arrays(mass[off[0] + o[0]:off[0] + o[1]], np.array([0, o[1] - o[0]]), seg, int(nseg[i]))
+            extra[int(i)] = (one[1], one[2], one[3])
+        parts.append(_events_from_arrays(0, nseg, st, ln, ms, cens, seg["fps"], extra=extra, flow_ids=ids[lo:hi]))
+    return parts[0] if len(parts) == 1 else pd.concat(parts, ignore_index=True)
+
+
+#: Flows segmented together, and segment rows kept per flow before a flow is segmented again alone.
+_SEG_CHUNK = 65536
+_SEG_ROWS = 32
+
+
+def _segment_arrays(mass, offs, seg, cap):
+    from .model import _kernels as K
+
+    n = offs.size - 1
     o_nseg = np.zeros(n, np.int64)
     o_start = np.zeros((n, cap), np.int64)
     o_len = np.zeros((n, cap), np.int64)
@@ -469,13 +488,10 @@ def segment(series, *, fps: float = 130.0, w_zero: float = DEFAULT_W_ZERO,
     o_cens = np.zeros(n, bool)
     o_used = np.zeros(n, np.int64)
     fn = K.segment_many_parallel if n > 64 else K.segment_many
-    fn(np.ascontiguousarray(mass), offs, seg["fps"], seg["w_zero"], seg["l_min"], seg["l_end"],
-       seg["min_flow_mass"], cap,
-       o_nseg, o_start, o_len, o_mass, o_cens, o_used)
-    if np.any(o_nseg > cap):  # pragma: no cover (cap is an upper bound)
-        raise AssertionError("segment buffer overflow")
-    ev = _events_from_arrays(0, o_nseg, o_start, o_len, o_mass, o_cens, seg["fps"], flow_ids=ids)
-    return ev
+    fn(mass, offs.astype(np.int64), seg["fps"], seg["w_zero"], seg["l_min"], seg["l_end"],
+       seg["min_flow_mass"], cap, o_nseg, o_start, o_len, o_mass, o_cens, o_used)
+    return o_nseg, o_start, o_len, o_mass, o_cens
+
 
 
 def summarize_events(events: pd.DataFrame) -> dict:
