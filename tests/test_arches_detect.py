@@ -500,3 +500,34 @@ def test_tracking_noise_needs_a_matching_tolerance():
     assert [list(p) for p in good["arch_particles"]] == [list(p) for p in truth["arch_particles"]]
     tight = find_arches(snaps, o, contact_tol=0.01)
     assert (tight["status"] == "no_arch").mean() > 0.5
+
+
+def test_random_frames_never_crash_and_agree_with_all_pairs():
+    """Random frames (overlapping or not, any outlet, walls, rounded corners, tolerances): a status
+    from STATUSES, never an exception; the same answer as the all-pairs reference; every reported
+    arch is a chain of touching grains from one support to the other."""
+    from hopperflow.arches import STATUSES
+
+    rng = np.random.default_rng(8)
+    seen = set()
+    for _ in range(300):
+        n = int(rng.integers(1, 50))
+        x = rng.uniform(-4, 4, n)
+        y = rng.uniform(-1, 4, n)
+        d = rng.choice([0.7, 0.86, 1.0], n)
+        y[: n // 2] = d[: n // 2] / 2  # some grains on the floor
+        o = Outlet(center=(0.0, 0.0), width=float(rng.uniform(0.5, 4)), y_up=True,
+                   wall_angle=float(rng.choice([0.0, 30.0])), corner_radius=float(rng.choice([0.0, 0.1])))
+        for definition in ("contact", "mutual_stability"):
+            ct, ot = float(rng.choice([0.05, 0.2])), float(rng.choice([0.1, 0.6, 0.9]))
+            a = ArchFinder(o, definition=definition, contact_tol=ct, overlap_tol=ot, search_radius=100.0).compute(x, y, d)
+            b = find_arch_allpairs(x, y, d, o, definition=definition, contact_tol=ct, overlap_tol=ot)
+            assert a.status in STATUSES and a.status == b.status
+            assert a.particles.tolist() == b.particles.tolist()
+            seen.add(a.status)
+            if a.ok:
+                gaps = np.hypot(np.diff(a.u), np.diff(a.v)) / (0.5 * (a.diameter[1:] + a.diameter[:-1]))
+                assert np.all(gaps <= 1 + ct + 1e-12)
+                assert o.support_distance(a.u[:1], a.v[:1], -1)[0][0] <= (1 + ct) * a.diameter[0] / 2 + 1e-12
+                assert o.support_distance(a.u[-1:], a.v[-1:], 1)[0][0] <= (1 + ct) * a.diameter[-1] / 2 + 1e-12
+    assert {"ok", "no_arch", "overlap"} <= seen

@@ -371,6 +371,11 @@ def _components(n: int, nbrs) -> np.ndarray:
     return np.array(comp, np.int64)
 
 
+def _closer(uu, vv, cur, b, c) -> bool:
+    """Is grain b nearer to grain cur than grain c is (c on b's tie)?"""
+    return (uu[b] - uu[cur]) ** 2 + (vv[b] - vv[cur]) ** 2 < (uu[c] - uu[cur]) ** 2 + (vv[c] - vv[cur]) ** 2
+
+
 def _contact_chain(u, v, nbrs, sup):
     n = u.size
     left_on, lfu, lfv, lt = sup[-1]
@@ -409,7 +414,9 @@ def _contact_chain(u, v, nbrs, sup):
             delta = (math.atan2(vv[b] - vv[cur], uu[b] - uu[cur]) - back) % _TWO_PI
             if b == prev or delta < 1e-12:
                 delta = _TWO_PI if b == prev else delta + _TWO_PI
-            if delta < best_delta:
+            if delta < best_delta - 1e-12 or (delta <= best_delta + 1e-12 and best >= 0 and
+                                               _closer(uu, vv, cur, b, best)):
+                # equal directions (grains in line, possible only with large overlaps): the nearer
                 best_delta = delta
                 best = b
         if best < 0:  # an isolated start grain cannot be in a spanning component
@@ -470,7 +477,8 @@ def _mutual_stability_chain(u, v, r, nbrs, sup):
         for cid, side, down, cu, cv, _ in contacts[a]:
             if cid >= 0 and not alive[cid]:
                 continue
-            if best[side] is None or down < best[side][0]:
+            if (best[side] is None or down < best[side][0] - 1e-12
+                    or (down <= best[side][0] + 1e-12 and cid < best[side][1])):  # ties: a fixed order
                 best[side] = (down, cid, cu, cv)
         for side in (-1, 1):
             if best[side] is None:
