@@ -531,3 +531,29 @@ def test_random_frames_never_crash_and_agree_with_all_pairs():
                 assert o.support_distance(a.u[:1], a.v[:1], -1)[0][0] <= (1 + ct) * a.diameter[0] / 2 + 1e-12
                 assert o.support_distance(a.u[-1:], a.v[-1:], 1)[0][0] <= (1 + ct) * a.diameter[-1] / 2 + 1e-12
     assert {"ok", "no_arch", "overlap"} <= seen
+
+
+def test_grain_on_the_corner_below_the_arch_is_left_out():
+    """A grain on the corner that touches only the floor grain the arch starts from: the innermost
+    support grain, but the walk passes through it onto the floor grain and the arch starts there."""
+    from scipy.optimize import brentq
+
+    h = 1.2
+    F = np.array([-h - 0.45, 0.5])  # on the floor, 0.45 outside the corner
+
+    def corner_grain(theta):
+        return np.array([-h + 0.5 * math.cos(theta), 0.5 * math.sin(theta)])
+
+    theta = brentq(lambda t: np.hypot(*(corner_grain(t) - F)) - 1.0, 0.0, math.pi / 2)
+    C = corner_grain(theta)  # touches the corner and F
+    chain_pts = chain(F, [70, 30, 0, -30])
+    dv = 0.5 - chain_pts[-1, 1]
+    end = chain_pts[-1] + np.array([math.sqrt(1 - dv * dv), dv])
+    arch_pts = np.vstack([chain_pts, end])
+    assert end[0] > h
+    assert np.sort(np.hypot(*(arch_pts - C).T))[1] > 1.1  # C touches F only
+    pts = np.vstack([arch_pts, C])
+    for definition in ("contact", "mutual_stability"):
+        arch = arch_of(pts, 2 * h, definition=definition)
+        assert arch.particles.tolist() == [0, 1, 2, 3, 4, 5], definition
+        assert arch.supports == ("floor", "floor")
