@@ -77,10 +77,10 @@ def default_step(params: LangevinParams, *, fps: float = 130.0, scheme: str = "c
     Returns
     -------
     dt : float
-        The (large) step, s: tau0 / 8 for the default scheme (tau0 / 160 for EM), at most one
+        The (large) step, s: tau0 / 16 for the default scheme (tau0 / 160 for EM), at most one
         frame.
     pause_substeps : int
-        Fine sub-steps per large step for pauses (y = 1 near x = 0): 8, so the finest step,
+        Fine sub-steps per large step for pauses (y = 1 near x = 0): 4, so the finest step,
         used next to the kink of the noise at x = 0, is tau0 / 64.
 
     Notes
@@ -94,11 +94,11 @@ def default_step(params: LangevinParams, *, fps: float = 130.0, scheme: str = "c
     >>> p = LangevinParams.from_delta_tilde(x0=90.0, tau0=0.02, delta_tilde=0.075, eps=60.0, r0=10.0, r1=15.0)
     >>> dt, m = default_step(p)
     >>> round(dt, 6), m
-    (0.0025, 8)
+    (0.00125, 4)
     """
     frame = 1.0 / fps
     if scheme == "cir":
-        return min(params.tau0 / 8.0, frame), 8
+        return min(params.tau0 / 16.0, frame), 4
     if scheme == "em":
         return min(params.tau0 / 160.0, frame), 1
     raise ParameterError(f"parameter 'scheme' must be one of {', '.join(SCHEMES)}, got {scheme!r}")
