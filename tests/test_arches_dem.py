@@ -22,11 +22,7 @@ def sample():
         pytest.skip("no virtual-hopper sample shipped yet")
     if len(s["snapshots"]) == 0:
         pytest.skip("the virtual-hopper sample has no stop snapshots")
-    meta = s["meta"]
-    rc = 0.5 * meta["config"]["cell"]["wall_disk_diameter"] * max(meta["diameters_mm"])
-    outlet = Outlet(center=tuple(meta["outlet_center"]), width=meta["outlet_width"], y_up=bool(meta["y_up"]),
-                    corner_radius=rc)
-    return s["snapshots"], outlet
+    return s["snapshots"], Outlet.from_meta(s["meta"])
 
 
 def test_arches_at_dem_stops(sample):

@@ -557,3 +557,18 @@ def test_grain_on_the_corner_below_the_arch_is_left_out():
         arch = arch_of(pts, 2 * h, definition=definition)
         assert arch.particles.tolist() == [0, 1, 2, 3, 4, 5], definition
         assert arch.supports == ("floor", "floor")
+
+
+def test_outlet_from_meta():
+    meta = {"outlet_center": [129.0, 0.0], "outlet_width": 33.2, "y_up": True, "diameters_mm": [6.0, 7.4, 8.6],
+            "config": {"cell": {"wall_disk_diameter": 0.2, "wedge_angle_deg": 0.0}}}
+    o = Outlet.from_meta(meta)
+    assert o.center == (129.0, 0.0) and o.width == 33.2 and o.y_up and o.corner_radius == pytest.approx(0.86)
+    assert o.wall_angle == 0.0
+    meta["config"]["cell"]["wedge_angle_deg"] = 20.0
+    assert Outlet.from_meta(meta).wall_angle == 20.0
+    assert Outlet.from_meta(meta, corner_radius=0.0, y_up=False).corner_radius == 0.0
+    from hopperflow.errors import SchemaError
+
+    with pytest.raises(SchemaError, match="outlet_center"):
+        Outlet.from_meta({"outlet_width": 3.0})

@@ -72,6 +72,47 @@ class Outlet:
         object.__setattr__(self, "wall_angle", angle)
         object.__setattr__(self, "corner_radius", real("corner_radius", self.corner_radius, nonnegative=True))
 
+    @classmethod
+    def from_meta(cls, meta: dict, **overrides) -> "Outlet":
+        """The outlet of a virtual-hopper run (or any run with the same ``meta.json`` keys).
+
+        Parameters
+        ----------
+        meta : dict
+            ``outlet_center`` ([x, y]), ``outlet_width``, ``y_up`` and, if present,
+            ``config.cell.wall_disk_diameter`` (units of the largest of ``diameters_mm``): the
+            floor disks whose radius rounds the corners; ``config.cell.wedge_angle_deg`` for the
+            supports' inclination.
+        **overrides
+            Any :class:`Outlet` field, replacing what ``meta`` says.
+
+        Examples
+        --------
+        >>> meta = {"outlet_center": [129.0, 0.0], "outlet_width": 33.2, "y_up": True,
+        ...         "diameters_mm": [6.0, 7.4, 8.6], "config": {"cell": {"wall_disk_diameter": 0.2}}}
+        >>> o = Outlet.from_meta(meta)
+        >>> o.y_up, round(o.corner_radius, 3)
+        (True, 0.86)
+        """
+        from ..errors import SchemaError
+
+        try:
+            fields = {"center": tuple(meta["outlet_center"]), "width": meta["outlet_width"],
+                      "y_up": bool(meta.get("y_up", False))}
+        except (KeyError, TypeError):
+            raise SchemaError("meta: needs outlet_center ([x, y]) and outlet_width") from None
+        cell = (meta.get("config") or {}).get("cell") or {}
+        try:
+            if "wall_disk_diameter" in cell and meta.get("diameters_mm"):
+                fields["corner_radius"] = 0.5 * float(cell["wall_disk_diameter"]) * float(max(meta["diameters_mm"]))
+            wedge = float(cell.get("wedge_angle_deg", 0.0) or 0.0)
+        except (TypeError, ValueError):
+            raise SchemaError("meta: config.cell.wall_disk_diameter / wedge_angle_deg must be numbers") from None
+        if wedge > 0:
+            fields["wall_angle"] = wedge
+        fields.update(overrides)
+        return cls(**fields)
+
     @property
     def half_width(self) -> float:
         """D/2, length unit."""

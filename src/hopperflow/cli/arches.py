@@ -11,16 +11,6 @@ from ..errors import DataFileError, ParameterError
 from ._common import echo_json, echo_table
 
 
-def _meta_corner_radius(meta: dict):
-    """Corner radius (mm) of a virtual-hopper run: half its floor disks' diameter, if recorded."""
-    try:
-        cell = meta["config"]["cell"]
-        d_l = max(meta["diameters_mm"])
-        return 0.5 * float(cell["wall_disk_diameter"]) * float(d_l)
-    except (KeyError, TypeError, ValueError):
-        return None
-
-
 def _outlet_from(meta_path, center, width, y_up, wall_angle, corner_radius=None):
     from ..arches.geometry import Outlet
 
@@ -32,18 +22,23 @@ def _outlet_from(meta_path, center, width, y_up, wall_angle, corner_radius=None)
             raise DataFileError(f"{meta_path}: no such file") from None
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise DataFileError(f"{meta_path}: not a JSON file ({exc})".splitlines()[0]) from None
-    if center is None:
-        center = meta.get("outlet_center")
-    if width is None:
-        width = meta.get("outlet_width")
-    if center is None or width is None:
+    overrides = {}
+    if center is not None:
+        overrides["center"] = tuple(center)
+    if width is not None:
+        overrides["width"] = width
+    if y_up:
+        overrides["y_up"] = True
+    if wall_angle:
+        overrides["wall_angle"] = wall_angle
+    if corner_radius is not None:
+        overrides["corner_radius"] = corner_radius
+    if meta:
+        return Outlet.from_meta(meta, **overrides)
+    if "center" not in overrides or "width" not in overrides:
         raise ParameterError("give --outlet-center X Y and --outlet-width D (or --meta META.json with "
                              "outlet_center and outlet_width)")
-    if not y_up and meta.get("y_up") is True:
-        y_up = True
-    if corner_radius is None:
-        corner_radius = _meta_corner_radius(meta) or 0.0
-    return Outlet(center=tuple(center), width=width, y_up=y_up, wall_angle=wall_angle, corner_radius=corner_radius)
+    return Outlet(**overrides)
 
 
 @click.command("arches")
@@ -56,7 +51,8 @@ def _outlet_from(meta_path, center, width, y_up, wall_angle, corner_radius=None)
               "radius (options override it).")
 @click.option("--y-up", is_flag=True, help="Coordinates have y up (default: image coordinates, y down).")
 @click.option("--wall-angle", type=float, default=0.0, show_default=True,
-              help="Degrees above horizontal of the supports (0: flat floor; a wedge of half-angle b: 90-b).")
+              help="Degrees above horizontal of the supports (0: flat floor, or the wedge of --meta; a wedge of "
+              "half-angle b from the vertical: 90-b).")
 @click.option("--corner-radius", type=float, default=None,
               help="Radius of rounded outlet corners, length unit (default 0, or the floor disks' radius from --meta).")
 @click.option("--definition", type=click.Choice(["contact", "mutual_stability"]), default="contact",
