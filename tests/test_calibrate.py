@@ -73,8 +73,10 @@ def test_written_params_round_trip(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["PARAMS.toml"]
 
 
-def test_preset_is_the_calibration_of_the_paper_numbers():
-    preset = load_preset("paper-D3.86")
+def test_calibration_of_the_paper_numbers_is_reproducible():
+    # the threshold-definition calibration recorded in docs/fokker_planck.md (section 7)
+    preset = LangevinParams(x0=115.45674027254071, tau0=0.024078749659967546, delta=41748.41923921472,
+                            eps=71.1212059697182, r0=2.1365339037332136, r1=10.850479083279774)
     err = count_errors(0.595, 0.77, 1.26, 69.4, 35000)
     res = calibrate(0.595, 0.77, 1.26, 69.4, delta_tilde=1 / (0.89 * 3.86**2), errors=err, n=1000, n_final=1000)
     for k in ("x0", "tau0", "delta", "eps", "r0", "r1"):
@@ -164,7 +166,8 @@ def test_outlet_law_exact_and_weighted():
 
 
 def test_clog_time_along_the_law_approaches_the_large_outlet_form():
-    base = load_preset("paper-D3.86")
+    base = LangevinParams(x0=115.45674027254071, tau0=0.024078749659967546, delta=41748.41923921472,
+                          eps=71.1212059697182, r0=2.1365339037332136, r1=10.850479083279774)
     s = clog_time_along_law(base, np.arange(5.0, 9.01, 0.5), n=1200, fit_from=6.5)
     assert np.all(np.diff(s.mean_clog_time) > 0)
     # exponent: the single-mode Kramers value 1/6 (Psi = 1), up to the O(delta_tilde) corrections

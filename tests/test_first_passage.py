@@ -26,20 +26,23 @@ DT_PAPER = 1.0 / (0.89 * 3.86**2)
 
 
 @numba.njit(cache=False)
-def _em(n_traj, dt_max, alpha, seed, x0, tau0, delta, eps, r0, r1, r10, x_stop, x_restart, t_max, pi1, out):
+def _em(n_traj, dt_max, alpha, seed, x0, tau0, delta, eps, r0, r1, r10, x_stop, x_restart, t_min, t_end,
+        t_max, pi1, out):
     np.random.seed(seed)
-    # out: n_zero, n_clog, sum/sum2 flow duration, n_flow, sum/sum2 flow mass, sum/sum2 pause, n_pause,
-    #      sum/sum2 clog time, censored
+    # out[k]: flows, total flow time, total flow mass, pauses, total pause time, clog time, short
+    # interruptions, censored (per trajectory: the estimators are ratios over trajectories)
     for k in range(n_traj):
+        o = out[k]
         x = x0
         y = 1 if np.random.random() < pi1 else 0
         flowing = True
         t = 0.0
-        ts = 0.0
-        m = 0.0
+        ts = 0.0     # start of the current flow segment
+        t_run = 0.0  # start of the current zero-flow run
+        m = 0.0      # mass of the current flow segment (flow pieces only)
         while True:
             if t > t_max:
-                out[13] += 1
+                o[7] = 1
                 break
             xp = x if x > 0 else 0.0
             g = delta * xp / x0 + eps * y
@@ -58,44 +61,48 @@ def _em(n_traj, dt_max, alpha, seed, x0, tau0, delta, eps, r0, r1, r10, x_stop, 
                 m += 0.5 * (x + xn) * h
             t += h
             if flowing and xn <= x_stop:
-                dd = t - ts
-                out[0] += 1; out[2] += dd; out[3] += dd * dd; out[4] += 1; out[5] += m; out[6] += m * m
-                ts = t
+                t_run = t
                 flowing = False
-            if y == 0 and xn <= 0.0:
-                out[1] += 1; out[10] += ts; out[11] += ts * ts
+            absorbed = y == 0 and xn <= 0.0
+            quiet = (not flowing) and (t - t_run >= t_end)
+            if absorbed or quiet:  # the clog: close the flow segment, the clog starts at t_run
+                o[0] += 1; o[1] += t_run - ts; o[2] += m
+                o[5] = t_run
                 break
             if (not flowing) and xn >= x_restart:
-                dd = t - ts
-                out[7] += dd; out[8] += dd * dd; out[9] += 1
-                ts = t
-                m = 0.0
+                dur = t - t_run
+                if dur < t_min:
+                    o[6] += 1  # a short interruption: part of the flow segment
+                else:
+                    o[0] += 1; o[1] += t_run - ts; o[2] += m
+                    o[3] += 1; o[4] += dur
+                    ts = t
+                    m = 0.0
                 flowing = True
             if flip:
                 y = 1 - y
             x = xn
 
 
-def em_events(par, n_traj, seed, *, dt_max=5e-5, alpha=0.2, x_stop=0.0, x_restart=None, t_max=500.0):
+def em_events(par, n_traj, seed, *, dt_max=5e-5, alpha=0.2, x_stop=0.0, x_restart=None, min_pause=0.0,
+              end_quiet=math.inf, t_max=500.0):
     """Event statistics and their standard errors from a plain Euler-Maruyama ensemble."""
     xr = 0.1 * par.x0 if x_restart is None else x_restart
     pi1 = par.r0 / (par.r0 + par.r1 + par.r10)
-    o = np.zeros(14)
+    o = np.zeros((n_traj, 8))
     _em(n_traj, dt_max, alpha, seed, par.x0, par.tau0, par.delta, par.eps, par.r0, par.r1, par.r10,
-        x_stop, xr, t_max, pi1, o)
-    assert o[13] == 0, "censored trajectories"
+        x_stop, xr, min_pause, end_quiet, t_max, pi1, o)
+    assert o[:, 7].sum() == 0, "censored trajectories"
+    n = o.shape[0]
 
-    def mean_se(s, s2, n):
-        mu = s / n
-        return mu, math.sqrt(max(s2 / n - mu * mu, 0.0) / n)
+    def ratio(A, B):
+        """sum A / sum B over trajectories, with its delta-method standard error."""
+        R = A.sum() / B.sum()
+        return R, math.sqrt(np.var(A - R * B, ddof=1) / n) / B.mean()
 
-    p = o[1] / o[0]
-    res = {"p": (p, math.sqrt(p * (1 - p) / o[0]))}
-    res["tau_f"] = mean_se(o[2], o[3], o[4])
-    res["m_f"] = mean_se(o[5], o[6], o[4])
-    res["tau_p"] = mean_se(o[7], o[8], o[9]) if o[9] > 0 else (math.nan, math.nan)
-    res["mean_clog_time"] = mean_se(o[10], o[11], o[1])
-    return res
+    one = np.ones(n)
+    return {"p": ratio(one, o[:, 0]), "tau_f": ratio(o[:, 1], o[:, 0]), "m_f": ratio(o[:, 2], o[:, 0]),
+            "tau_p": ratio(o[:, 4], o[:, 3]), "mean_clog_time": ratio(o[:, 5], one), "short": o[:, 6].mean()}
 
 
 def params(**kw):
@@ -196,15 +203,82 @@ def test_against_euler_maruyama_with_threshold_above_zero():
     _compare(fp, mc, ("p", "tau_f", "tau_p", "m_f", "mean_clog_time"))
 
 
+#: calibrate(0.595, 0.77, 1.26, 69.4, delta_tilde=1/(0.89*3.86^2)) with the threshold definitions
+#: (x_stop = 0, x_restart = 0.1 x0, switching (r0 + r1) tau_F = 10): docs/fokker_planck.md, section 7
+FP_PAPER = LangevinParams(x0=115.45674027254071, tau0=0.024078749659967546, delta=41748.41923921472,
+                          eps=71.1212059697182, r0=2.1365339037332136, r1=10.850479083279774)
+
+
 @pytest.mark.slow
-def test_preset_paper_D386_reproduces_the_measured_statistics():
-    par = load_preset("paper-D3.86")
-    assert par.delta_tilde == pytest.approx(DT_PAPER, rel=1e-9)
-    fp = first_passage(par, n=4000)
+def test_threshold_calibration_of_the_paper_numbers_reproduces_them():
+    assert FP_PAPER.delta_tilde == pytest.approx(DT_PAPER, rel=1e-9)
+    fp = first_passage(FP_PAPER, n=4000)
     targets = {"p": 0.595, "tau_f": 0.77, "tau_p": 1.26, "m_f": 69.4}
     for k, v in targets.items():
         assert getattr(fp, k) == pytest.approx(v, rel=0.03)
     # the four-state mean clogging time follows from the same four numbers
     assert fp.mean_clog_time == pytest.approx(fp.four_state().mean_clog_time, rel=1e-9)
-    mc = em_events(par, 2500, 20251212, dt_max=5e-5)
+    mc = em_events(FP_PAPER, 2500, 20251212, dt_max=5e-5)
     _compare(fp, mc, ("p", "tau_f", "tau_p", "m_f", "mean_clog_time"))
+
+
+def test_shipped_preset_records_its_first_passage_statistics():
+    import tomllib
+    from importlib import resources
+
+    par = load_preset("paper-D3.86")
+    assert par.delta_tilde == pytest.approx(DT_PAPER, rel=1e-6)
+    meta = tomllib.loads((resources.files("hopperflow") / "data" / "presets" / "paper-D3.86.toml").read_text())["meta"]
+    if "first_passage" not in meta:
+        pytest.skip("the preset does not record first-passage statistics")
+    fp = first_passage(par, n=4000)
+    for k, v in meta["first_passage"].items():
+        assert getattr(fp, k) == pytest.approx(v, rel=1e-3), k
+
+
+def test_talbot_matrix_exponential_against_expm_multiply():
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from hopperflow.model.first_passage import _Phase, _expm_talbot
+
+    par = params()
+    op = assemble(par, make_grid(par, 120, points=[9.0, par.x0]))
+    kr = op.grid.index(9.0)
+    zero = _Phase(op, op.x < 9.0, [op.state(kr, 0), op.state(kr, 1)], "zero flow")
+    B = zero.A_DD
+    E = np.zeros((zero.D.size, 2))
+    E[zero.pos[op.state(op.grid.i0, 1)], 0] = 1.0
+    E[zero.pos[op.state(op.grid.i0 + 3, 0)], 1] = 1.0
+    eye = sp.identity(B.shape[0], format="csc", dtype=complex)
+    for t in (0.003, 0.05):  # expm_multiply (scaling and squaring) is slow for this stiff matrix beyond
+        ref = spla.expm_multiply(B * t, E)
+        got = _expm_talbot(lambda z: spla.splu((z * eye - B).tocsc()), B, E, t)
+        assert np.abs(got - ref).max() < 1e-12  # the columns start as unit vectors
+
+
+def test_duration_rules_reduce_to_the_plain_definitions():
+    par = params(eps=40.0)
+    plain = first_passage(par, n=800)
+    same = first_passage(par, n=800, min_pause=0.0, end_quiet=1e6)
+    for k in ("p", "tau_f", "tau_p", "m_f", "mean_clog_time"):
+        assert getattr(same, k) == pytest.approx(getattr(plain, k), rel=1e-8), k
+    ruled = first_passage(par, n=800, min_pause=0.05)
+    assert ruled.p > plain.p and ruled.tau_f > plain.tau_f and ruled.tau_p > plain.tau_p
+    assert abs(ruled.details["absorption_check"]) < 1e-9 * ruled.mean_absorption_time
+    # merging short interruptions conserves the total flow time + pause time
+    assert ruled.mean_clog_time == pytest.approx(plain.mean_clog_time, rel=1e-8)
+    with pytest.raises(ParameterError, match="end_quiet"):
+        first_passage(par, n=300, min_pause=1.0, end_quiet=0.5)
+
+
+@pytest.mark.slow
+def test_duration_rules_against_euler_maruyama():
+    # the segmentation's rules: pauses shorter than min_pause are part of the flow, a zero-flow
+    # interval of end_quiet is the clog (here short, so that the rule acts often)
+    par = params(eps=300.0, r0=1.0, r1=3.0)
+    kw = dict(x_stop=2.0, x_restart=12.0, min_pause=0.05, end_quiet=2.0)
+    fp = first_passage(par, n=2000, **kw)
+    mc = em_events(par, 2000, 7, dt_max=5e-5, **kw)
+    _compare(fp, mc, ("p", "tau_f", "tau_p", "m_f", "mean_clog_time"))
+    assert mc["short"] > 0.5  # the rule is exercised

@@ -82,6 +82,8 @@ class FirstPassageResult:
         Mean total mass until the clog, m_L.
     x_stop, x_restart : float
         The thresholds used, m_L/s.
+    min_pause, end_quiet : float
+        The duration rules used, s.
     """
 
     p: float
@@ -94,6 +96,8 @@ class FirstPassageResult:
     mean_mass: float
     x_stop: float
     x_restart: float
+    min_pause: float = 0.0
+    end_quiet: float = math.inf
     details: dict = field(default_factory=dict, repr=False)
 
     def as_dict(self) -> dict:
@@ -118,6 +122,7 @@ class _Phase:
         self.pos[self.D] = np.arange(self.D.size)
         A = op.A
         ADD = A[self.D][:, self.D].tocsc()
+        self.A_DD = ADD
         try:
             self.lu = spla.splu(ADD, permc_spec="NATURAL")
         except RuntimeError as exc:
@@ -137,8 +142,71 @@ class _Phase:
         return out
 
 
-def first_passage(params: LangevinParams, *, n: int = 2000, x_stop=None, x_restart=None,
-                  start: str = "x0", y1_fraction=None, operator: FPOperator | None = None) -> FirstPassageResult:
+def _expm_talbot(lu_shift, B, E: np.ndarray, t: float, N: int = 32) -> np.ndarray:
+    """exp(B t) E by the inverse Laplace transform on Talbot's contour (Weideman & Trefethen 2007):
+    e^{Bt} = (1/2 pi i) int e^{z t} (z - B)^-1 dz, midpoint rule in theta, N points (error ~ e^{-1.36 N}
+    for a spectrum near the negative real axis); N/2 complex sparse solves by conjugate symmetry."""
+    theta = -np.pi + (np.arange(N) + 0.5) * 2 * np.pi / N
+    theta = theta[theta > 0]
+    c = N / t
+    z = c * (0.5017 * theta / np.tan(0.6407 * theta) - 0.6122 + 0.2645j * theta)
+    dz = c * (0.5017 / np.tan(0.6407 * theta) - 0.5017 * 0.6407 * theta / np.sin(0.6407 * theta) ** 2 + 0.2645j)
+    out = np.zeros(E.shape)
+    for zk, dk in zip(z, dz):
+        X = lu_shift(zk).solve(E.astype(complex))
+        out += np.imag(np.exp(zk * t) * dk * X)
+    return out * (2.0 / N)
+
+
+def _run_outcomes(zero: "_Phase", rows: np.ndarray, t_min: float, t_end: float) -> dict:
+    """Outcomes of a zero-flow run started at the unknowns ``rows`` of the zero phase.
+
+    Forward: the sub-probability mass u(t) = exp(B t) e_b of runs still going (B = A_ZZ); the
+    probability of leaving to target j before tau is R_j . int_0^tau u, and the time spent,
+    R_j . int_0^tau t u, with int_0^tau e^{Bt} = B^-1 (e^{B tau} - I) and
+    int_0^tau t e^{Bt} = tau B^-1 e^{B tau} - B^-1 int_0^tau e^{Bt} (e^{B tau} by Talbot)."""
+    nb = rows.size
+    E = np.zeros((zero.D.size, nb))
+    E[rows, np.arange(nb)] = 1.0
+    Rt = zero.R.T  # (3, nZ): restart y=0, restart y=1, clog
+
+    def solve(rhs):
+        return zero.lu.solve(np.ascontiguousarray(rhs))
+
+    def window(tau):
+        if tau == 0:
+            return np.zeros((3, nb)), np.zeros((3, nb))
+        if math.isinf(tau):
+            I0 = -solve(E)
+            I1 = solve(-I0)  # B^-2 E
+            return Rt @ I0, Rt @ I1
+        import scipy.sparse as sp
+
+        B = zero.A_DD
+        eye = sp.identity(B.shape[0], format="csc", dtype=complex)
+
+        def lu_shift(zk):
+            return spla.splu((zk * eye - B).tocsc(), permc_spec="NATURAL")
+
+        W = _expm_talbot(lu_shift, B, E, tau)
+        I0 = solve(W - E)
+        I1 = tau * solve(W) - solve(I0)
+        return Rt @ I0, Rt @ I1
+
+    P_min, T_min = window(t_min)
+    P_end, T_end = window(t_end)
+    P_inf, T_inf = window(math.inf) if not math.isinf(t_end) else (P_end, T_end)
+    short = P_min[:2].T
+    pause = (P_end[:2] - P_min[:2]).T
+    clog = 1.0 - (P_end[0] + P_end[1])
+    return {"short": short, "pause": pause, "clog": clog,
+            "short_time": T_min[:2].sum(axis=0), "pause_time": (T_end[:2] - T_min[:2]).sum(axis=0),
+            "clog_time": T_inf[2], "restart_probability": P_inf[:2].sum(axis=0)}
+
+
+def first_passage(params: LangevinParams, *, n: int = 2000, x_stop=None, x_restart=None, min_pause=None,
+                  end_quiet=None, start: str = "x0", y1_fraction=None,
+                  operator: FPOperator | None = None) -> FirstPassageResult:
     """Event statistics (p, tau_F, tau_P, m_F, <T>) of the Langevin model from its backward equations.
 
     Parameters
@@ -152,6 +220,12 @@ def first_passage(params: LangevinParams, *, n: int = 2000, x_stop=None, x_resta
     x_restart : float, optional
         A zero-flow interval ends as a pause when x climbs to this flow rate, m_L/s
         (default ``RESTART_FRACTION * x0``).
+    min_pause : float, optional
+        Shortest pause, s (default 0): a zero-flow interval that restarts sooner belongs to the
+        surrounding flow (its duration counts as flow time), as in the segmentation.
+    end_quiet : float, optional
+        A zero-flow interval lasting this long is the clog even if it would restart later, s
+        (default infinite: only x = y = 0 is the clog); the segmentation uses 5 s.
     start : {"x0"}
         Initial state of every trajectory: x = x0 in steady flow.
     y1_fraction : float, optional
@@ -173,6 +247,10 @@ def first_passage(params: LangevinParams, *, n: int = 2000, x_stop=None, x_resta
     """
     _check_reachable(params)
     xs, xr = default_thresholds(params, x_stop, x_restart)
+    t_min = 0.0 if min_pause is None else real("min_pause", min_pause, nonnegative=True)
+    t_end = math.inf if end_quiet is None else real("end_quiet", end_quiet, positive=True)
+    if not t_end > t_min:
+        raise ParameterError(f"parameter 'end_quiet' ({t_end!r} s) must exceed 'min_pause' ({t_min!r} s)")
     if start != "x0":
         raise ParameterError(f"parameter 'start' must be 'x0', got {start!r}")
     if y1_fraction is None:
@@ -205,20 +283,16 @@ def first_passage(params: LangevinParams, *, n: int = 2000, x_stop=None, x_resta
     one = np.ones(flow.D.size)
     sol = flow.solve(np.column_stack([flow.R, one, xu[flow.D]]))
     H_F, tau_F, mass_F = sol[:, :nt + 1], sol[:, nt + 1], sol[:, nt + 2]
-    # -- zero-flow phase: x < x_restart
+    # -- zero-flow phase: x < x_restart; outcomes of a run entered at each stop state
     zero = _Phase(op, xu < xr, restart_states, "zero flow")
-    solz = zero.solve(np.column_stack([zero.R, np.ones(zero.D.size)]))
-    H_Z, tau_Z = solz[:, :3], solz[:, 3]
-    u_R = zero.solve(H_Z[:, 0] + H_Z[:, 1])  # E[T 1{restart}]
+    Z_rows_stop = zero.pos[np.asarray(stop_states, dtype=np.int64)]
+    if np.any(Z_rows_stop < 0):
+        raise ParameterError("the stop threshold must lie in the zero-flow region x < x_restart")
+    runs = _run_outcomes(zero, Z_rows_stop, t_min, t_end)
 
     def frow(states):  # rows of the flow-phase solution at given unknowns
         return flow.pos[np.asarray(states, dtype=np.int64)]
 
-    def zrow(states):
-        return zero.pos[np.asarray(states, dtype=np.int64)]
-
-    s0, s1 = restart_states
-    init = [(s0, 1.0 - q1), (s1, q1)]
     # the initial state is x0 (not x_restart): rows of the flow solution at x0
     init_states = [sid(k0, 0), sid(k0, 1)]
     a_init = np.array([1.0 - q1, q1])
@@ -226,34 +300,28 @@ def first_passage(params: LangevinParams, *, n: int = 2000, x_stop=None, x_resta
     F_rows_R = frow(restart_states)
     if np.any(F_rows_init < 0) or np.any(F_rows_R < 0):
         raise ParameterError("the start x0 and the restart threshold must lie in the flow region x > x_stop")
-    # K_F: start -> [stop states..., clog]; K_Z: stop state -> [restart0, restart1, clog]
+    # K_F: piece start -> [stop states..., direct clog]; a run from a stop state ends as a short
+    # interruption (restart before min_pause: same flow), a pause (restart later), or the clog
     KF_init = a_init @ H_F[F_rows_init]
     KF_R = H_F[F_rows_R]
-    Z_rows_stop = zrow(stop_states)
-    if np.any(Z_rows_stop < 0):
-        raise ParameterError("the stop threshold must lie in the zero-flow region x < x_restart")
-    KZ = H_Z[Z_rows_stop]  # (nt, 3)
-    uR_stop = u_R[Z_rows_stop]
-    uC_stop = tau_Z[Z_rows_stop] - uR_stop
-    # restart -> restart transition matrix (2x2)
-    M = KF_R[:, :nt] @ KZ[:, :2]
-    a = KF_init[:nt] @ KZ[:, :2]
-    IM = np.eye(2) - M
+    Rn = runs["short"] + runs["pause"]  # (nt, 2): stop -> restart y
+    M = KF_R[:, :nt] @ Rn
+    a = KF_init[:nt] @ Rn
     try:
-        v = np.linalg.solve(IM.T, a)  # expected visits of the restart states
+        v = np.linalg.solve((np.eye(2) - M).T, a)  # expected visits of the restart states
     except np.linalg.LinAlgError:
         raise ConvergenceError("first passage: the chain of pauses never ends (no clog reachable)") from None
     if not np.all(np.isfinite(v)) or np.any(v < -1e-9):
         raise ConvergenceError("first passage: the chain of pauses never ends (no clog reachable)")
     v = np.clip(v, 0.0, None)
-    n_flows = 1.0 + v.sum()
     w_stop = KF_init + v @ KF_R  # expected arrivals at each stop state and directly at the clog
-    total_flow_time = a_init @ tau_F[F_rows_init] + v @ tau_F[F_rows_R]
+    n_pauses = float(w_stop[:nt] @ runs["pause"].sum(axis=1))
+    n_flows = 1.0 + n_pauses
+    total_flow_time = (a_init @ tau_F[F_rows_init] + v @ tau_F[F_rows_R] + w_stop[:nt] @ runs["short_time"])
     total_mass = a_init @ mass_F[F_rows_init] + v @ mass_F[F_rows_R]
-    n_pauses = n_flows - 1.0
-    total_pause_time = w_stop[:nt] @ uR_stop
-    final_time = w_stop[:nt] @ uC_stop
-    clogs = w_stop[nt] + w_stop[:nt] @ KZ[:, 2]
+    total_pause_time = w_stop[:nt] @ runs["pause_time"]
+    final_time = w_stop[:nt] @ runs["clog_time"] if math.isinf(t_end) else math.nan
+    clogs = w_stop[nt] + w_stop[:nt] @ runs["clog"]
     if not math.isclose(clogs, 1.0, rel_tol=1e-6):
         raise ConvergenceError(f"first passage: the clog is reached with probability {clogs:.6g}, not 1; refine the grid")
     # direct check: mean absorption time from the start
@@ -264,12 +332,14 @@ def first_passage(params: LangevinParams, *, n: int = 2000, x_stop=None, x_resta
     tau_p = total_pause_time / n_pauses if n_pauses > 1e-12 else math.nan
     details = {
         "n_flows": n_flows, "restart_visits": v, "stop_arrivals": w_stop, "K_flow_restart": KF_R,
-        "K_flow_init": KF_init, "K_zero": KZ, "final_zero_flow_time": final_time,
+        "K_flow_init": KF_init, "runs": runs, "final_zero_flow_time": final_time,
         "y1_fraction": q1, "fast_switching_p": (params.r1 / (params.r0 + params.r1) if params.r0 + params.r1 > 0 else 1.0),
         "absorption_check": t_abs - (total_flow_time + total_pause_time + final_time),
+        "short_interruptions": float(w_stop[:nt] @ runs["short"].sum(axis=1)),
     }
     return FirstPassageResult(
         p=float(p), tau_f=float(total_flow_time / n_flows), tau_p=float(tau_p), m_f=float(total_mass / n_flows),
         mean_clog_time=float(total_flow_time + total_pause_time), mean_absorption_time=float(t_abs),
-        mean_pauses=float(n_pauses), mean_mass=float(total_mass), x_stop=xs, x_restart=xr, details=details,
+        mean_pauses=float(n_pauses), mean_mass=float(total_mass), x_stop=xs, x_restart=xr,
+        min_pause=t_min, end_quiet=t_end, details=details,
     )
