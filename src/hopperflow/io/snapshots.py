@@ -153,9 +153,11 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
     key = np.column_stack([cols["event_id"], cols["frame"], cols["particle"]])
     order = None
     if n > 1:
-        srt = np.lexsort(key.T[::-1])
-        if (np.diff(srt) != 1).any():  # sort only if needed (a large table usually comes sorted)
-            order = srt
+        e0, e1 = key[:-1, 0], key[1:, 0]
+        f0, f1 = key[:-1, 1], key[1:, 1]
+        ordered = (e1 > e0) | ((e1 == e0) & ((f1 > f0) | ((f1 == f0) & (key[1:, 2] >= key[:-1, 2]))))
+        if not ordered.all():  # sort only if needed (a large table usually comes sorted)
+            order = np.lexsort(key.T[::-1])
             key = key[order]
     pick = (lambda a: a) if order is None else (lambda a: a[order])
     dup = np.zeros(n, bool)
