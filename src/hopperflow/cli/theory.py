@@ -18,6 +18,10 @@ _THRESHOLDS = [
     click.option("--x-stop", type=float, default=None, help="A flow ends when x falls to this, m_L/s (default 0)."),
     click.option("--x-restart", type=float, default=None,
                  help="A pause ends when x climbs to this, m_L/s (default 0.1 x0)."),
+    click.option("--min-pause", type=float, default=None,
+                 help="Zero-flow intervals shorter than this are part of the flow, s (default 0)."),
+    click.option("--end-quiet", type=float, default=None,
+                 help="A zero-flow interval this long is the clog, s (default: only x = y = 0)."),
 ]
 
 
@@ -34,13 +38,13 @@ def _thresholds(func):
 @click.option("--density", "density_path", type=click.Path(dir_okay=False), default=None,
               help="Also write the quasi-stationary densities to this CSV (x, p0, p1, p).")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
-def qsd(params, n, x_stop, x_restart, density_path, as_json):
+def qsd(params, n, x_stop, x_restart, min_pause, end_quiet, density_path, as_json):
     """The quasi-stationary flow-rate distribution: slowest mode of the Fokker-Planck operator."""
     from ..model.first_passage import first_passage
     from ..model.fokker_planck import quasi_stationary
 
     q = quasi_stationary(params, n=n)
-    fp = first_passage(params, n=n, x_stop=x_stop, x_restart=x_restart)
+    fp = first_passage(params, n=n, x_stop=x_stop, x_restart=x_restart, min_pause=min_pause, end_quiet=end_quiet)
     out = {"eigenvalue": q.eigenvalue, "decay_time": q.decay_time, "mean_clog_time": fp.mean_clog_time,
            "mean_flow_rate": q.mean(), "fraction_y1": q.fraction_y1}
     if density_path is not None:
@@ -65,11 +69,11 @@ def qsd(params, n, x_stop, x_restart, density_path, as_json):
 @_GRID
 @_thresholds
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
-def predict(params, n, x_stop, x_restart, as_json):
+def predict(params, n, x_stop, x_restart, min_pause, end_quiet, as_json):
     """Event statistics p, tau_F, tau_P, m_F and <T> from the first-passage equations."""
     from ..model.first_passage import first_passage
 
-    fp = first_passage(params, n=n, x_stop=x_stop, x_restart=x_restart)
+    fp = first_passage(params, n=n, x_stop=x_stop, x_restart=x_restart, min_pause=min_pause, end_quiet=end_quiet)
     out = {"p": fp.p, "tau_f": fp.tau_f, "tau_p": fp.tau_p, "m_f": fp.m_f, "mean_clog_time": fp.mean_clog_time,
            "mean_pauses": fp.mean_pauses, "mean_mass": fp.mean_mass, "mean_absorption_time": fp.mean_absorption_time,
            "x_stop": fp.x_stop, "x_restart": fp.x_restart}
@@ -126,7 +130,7 @@ def _read_histogram(path):
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), required=True, help="PARAMS.toml to write.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
 def calibrate_cmd(p, tau_f, tau_p, m_f, delta_tilde, outlet, law_a, delta_tilde_error, n_trajectories, errors_text,
-                  switching, histogram_path, x_stop, x_restart, n, out_path, as_json):
+                  switching, histogram_path, x_stop, x_restart, min_pause, end_quiet, n, out_path, as_json):
     """Find Langevin parameters reproducing measured (p, tau_F, tau_P, m_F); writes PARAMS.toml."""
     from ..fit.calibrate import calibrate, count_errors
     from ..fit.outlet import delta_tilde_from_outlet
@@ -149,7 +153,8 @@ def calibrate_cmd(p, tau_f, tau_p, m_f, delta_tilde, outlet, law_a, delta_tilde_
     hist = _read_histogram(histogram_path) if histogram_path is not None else None
     res = calibrate(p, tau_f, tau_p, m_f, delta_tilde=delta_tilde, errors=errors,
                     delta_tilde_error=delta_tilde_error, switching=(None if switching == 0 else switching),
-                    histogram=hist, x_stop=x_stop, x_restart=x_restart, n=n)
+                    histogram=hist, x_stop=x_stop, x_restart=x_restart, min_pause=min_pause,
+                    end_quiet=end_quiet, n=n)
     res.to_toml(out_path)
     par = res.params
     out = {"params": {k: getattr(par, k) for k in ("x0", "tau0", "delta", "eps", "r0", "r1", "r10")},

@@ -151,7 +151,7 @@ def _deviance_residuals(counts: np.ndarray, mu: np.ndarray) -> np.ndarray:
 
 def calibrate(p: float, tau_f: float, tau_p: float, m_f: float, *, delta_tilde=None, errors=None,
               delta_tilde_error: float = 0.0, switching=10.0, histogram=None, x_stop=None, x_restart=None,
-              r10: float = 0.0, psi="constant", psi_params=None, n: int = 1000, n_final: int = 4000,
+              min_pause=None, end_quiet=None, r10: float = 0.0, psi="constant", psi_params=None, n: int = 1000, n_final: int = 4000,
               guess: LangevinParams | None = None) -> CalibrationResult:
     """Find Langevin parameters whose first-passage statistics reproduce measured (p, tau_F, tau_P, m_F).
 
@@ -177,6 +177,8 @@ def calibrate(p: float, tau_f: float, tau_p: float, m_f: float, *, delta_tilde=N
         A measured flow-rate histogram (edges in m_L/s), fitted by the quasi-stationary density.
     x_stop, x_restart : float, optional
         Event thresholds, m_L/s; default 0 and ``RESTART_FRACTION * x0`` (moving with x0).
+    min_pause, end_quiet : float, optional
+        Duration rules of the events, s (see :func:`hopperflow.model.first_passage.first_passage`).
     r10 : float
         Fixed flow-independent return rate, 1/s (default 0, as in the paper).
     psi, psi_params
@@ -271,7 +273,8 @@ def calibrate(p: float, tau_f: float, tau_p: float, m_f: float, *, delta_tilde=N
 
     def predict(par, nn):
         xs, xr = thresholds(par)
-        fp = first_passage(par, n=nn, x_stop=xs, x_restart=min(xr, 0.9 * par.x0))
+        fp = first_passage(par, n=nn, x_stop=xs, x_restart=min(xr, 0.9 * par.x0), min_pause=min_pause,
+                           end_quiet=end_quiet)
         return np.array([fp.p, fp.tau_f, fp.tau_p, fp.m_f])
 
     def residuals(th, dt_value=None, nn=n):
