@@ -34,6 +34,7 @@ def test_arches_command(snapfile, capsys):
     assert summary["events"] == 120 and summary["status"] == {"ok": 120}
     assert summary["clog_minus_pause"]["width"]["difference"] < 0
     assert summary["means"]["pause"]["n"] + summary["means"]["clog"]["n"] == 120
+    assert abs(summary["spearman_with_pause_duration"]["width"]["rho"]) < 0.5
     t = pd.read_parquet(out)
     for c in ("event_id", "n_grains", "width", "height", "angle_min", "angle_std", "arch_particles", "status"):
         assert c in t.columns

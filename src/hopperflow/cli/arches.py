@@ -124,6 +124,13 @@ def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_ang
         con = contrast_features(table, features=feats)
         summary["clog_minus_pause"] = {r.feature: {"difference": r.difference, "se": r.se, "p_value": r.p_value}
                                        for r in con.itertuples()}
+    pauses = labelled[labelled["outcome"] == "pause"]
+    if int(np.isfinite(pauses["pause_duration"].to_numpy(float)).sum()) >= 3:
+        from ..arches.compare import duration_correlation
+
+        cor = duration_correlation(table, features=feats)
+        summary["spearman_with_pause_duration"] = {r.feature: {"rho": r.rho, "p_value": r.p_value, "n": r.n}
+                                                   for r in cor.itertuples()}
     if plots_dir is not None:
         from ..plots.fig4 import fig4
 
@@ -147,6 +154,8 @@ def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_ang
             rows.append((f"  mean {f}", m[f], ""))
     for f, r in summary.get("clog_minus_pause", {}).items():
         rows.append((f"clog - pause {f}", f"{r['difference']:+.4g} +- {r['se']:.2g} (p = {r['p_value']:.2g})", ""))
+    for f, r in summary.get("spearman_with_pause_duration", {}).items():
+        rows.append((f"rho({f}, pause duration)", f"{r['rho']:+.3f} (p = {r['p_value']:.2g}, n = {r['n']})", ""))
     echo_table(rows)
     click.echo(f"arch table written to {out_path}")
     bad = {k: v for k, v in status.items() if k != "ok"}
