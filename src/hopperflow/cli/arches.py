@@ -138,7 +138,13 @@ def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_ang
             raise ParameterError("--plots needs arches of both outcomes (an 'outcome' column with pauses and clogs)")
         d = Path(plots_dir)
         d.mkdir(parents=True, exist_ok=True)
-        for name, fig in fig4(table).items():
+        unit = ""
+        if meta_path is not None:
+            try:
+                unit = str(json.loads(Path(meta_path).read_text()).get("length_unit", ""))
+            except (OSError, ValueError):
+                unit = ""
+        for name, fig in fig4(table, unit=unit).items():
             fig.savefig(d / f"{name}.png", dpi=150)
         summary["plots"] = str(d)
     if as_json:
