@@ -13,7 +13,10 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 from scipy import integrate
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
+
+# dense LAPACK on a shared 2-core machine: one BLAS thread is much faster than an oversubscribed pool
+one_blas_thread = ThreadpoolController().wrap(limits=1, user_api="blas")
 
 from hopperflow.errors import ConvergenceError, ParameterError
 from hopperflow.model.fokker_planck import assemble, make_grid, quasi_stationary
@@ -138,7 +141,7 @@ def _dense_reference_eigenvalue(par, n):
     return ev[np.argmax(ev.real)].real
 
 
-@threadpool_limits(limits=1)  # dense LAPACK on a shared machine: one thread is much faster
+@one_blas_thread
 def test_eigenvalue_against_independent_dense_discretisation():
     par = params(delta_tilde=0.08, r0=0.0, r1=1.0, eps=100.0)
     ref = [_dense_reference_eigenvalue(par, n) for n in (300, 600)]
@@ -157,7 +160,7 @@ def test_eigenvalue_against_independent_dense_discretisation():
 
 
 @pytest.mark.parametrize("par", PARAM_SETS[:4])
-@threadpool_limits(limits=1)
+@one_blas_thread
 def test_grid_refinement_and_dense_solver(par):
     coarse = quasi_stationary(par, n=1000)
     fine = quasi_stationary(par, n=4000)

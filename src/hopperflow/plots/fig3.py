@@ -43,8 +43,8 @@ def fig3a(fit: HistogramFit, *, ax=None, n: int = 1500, log: bool = True):
     >>> from hopperflow.fit.histograms import shape_params, fit_flow_rate_histograms
     >>> from hopperflow.model.fokker_planck import quasi_stationary
     >>> e = np.linspace(-10.0, 250.0, 30)
-    >>> c = np.round(quasi_stationary(shape_params(100.0, 700.0, 1.7, 0.05, 5.0), n=400).histogram(e) * 1e4)
-    >>> fig = fig3a(fit_flow_rate_histograms([(e, c)], shared=(), n=400), n=400)
+    >>> c = np.round(quasi_stationary(shape_params(100.0, 700.0, 1.7, 0.05, 5.0), n=300).histogram(e) * 1e4)
+    >>> fig = fig3a(fit_flow_rate_histograms([(e, c)], shared=(), n=300), n=300)
     >>> len(fig.axes)
     1
     """
@@ -95,8 +95,8 @@ def fig3b(fit: HistogramFit, *, law: OutletLaw | None = None, ax=None, points: i
     >>> from hopperflow.fit.histograms import shape_params, fit_flow_rate_histograms
     >>> from hopperflow.model.fokker_planck import quasi_stationary
     >>> e = np.linspace(-10.0, 250.0, 30)
-    >>> c = np.round(quasi_stationary(shape_params(100.0, 700.0, 1.7, 0.05, 5.0), n=400).histogram(e) * 1e4)
-    >>> fig = fig3b(fit_flow_rate_histograms([(e, c)], shared=(), n=400, outlets=[3.86]))
+    >>> c = np.round(quasi_stationary(shape_params(100.0, 700.0, 1.7, 0.05, 5.0), n=300).histogram(e) * 1e4)
+    >>> fig = fig3b(fit_flow_rate_histograms([(e, c)], shared=(), n=300, outlets=[3.86]))
     >>> len(fig.axes), len(fig.axes[0].child_axes)  # the inset is a child of the main Axes
     (1, 1)
     """
