@@ -52,6 +52,7 @@ def fig3a(fit: HistogramFit, *, ax=None, n: int = 1500, log: bool = True):
 
     fig, ax = _figure(ax, (4.2, 3.2))
     colors = cm.viridis(np.linspace(0.1, 0.9, len(fit.counts)))
+    floor = np.inf
     for k, (edges, counts) in enumerate(zip(fit.edges, fit.counts)):
         widths = np.diff(edges)
         mids = 0.5 * (edges[1:] + edges[:-1])
@@ -62,12 +63,16 @@ def fig3a(fit: HistogramFit, *, ax=None, n: int = 1500, log: bool = True):
         sel = (q.x >= edges[0]) & (q.x <= edges[-1])
         label = f"D = {fit.outlets[k]:g} $d_L$"
         ok = dens > 0
+        if ok.any():
+            floor = min(floor, float(dens[ok].min()))
         ax.plot(mids[ok], dens[ok], "o", ms=3, color=colors[k], label=label)
         ax.plot(q.x[sel], q.density[sel] / norm, "-", lw=1.2, color=colors[k])
     ax.set_xlabel("flow rate $x = W/m_L$ (1/s)")
     ax.set_ylabel("probability density (s)")
     if log:
         ax.set_yscale("log")
+        if np.isfinite(floor):
+            ax.set_ylim(bottom=0.3 * floor)
     ax.legend(fontsize=7, frameon=False)
     return fig
 
