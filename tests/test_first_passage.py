@@ -282,3 +282,20 @@ def test_duration_rules_against_euler_maruyama():
     mc = em_events(par, 2000, 7, dt_max=5e-5, **kw)
     _compare(fp, mc, ("p", "tau_f", "tau_p", "m_f", "mean_clog_time"))
     assert mc["short"] > 0.5  # the rule is exercised
+
+
+@pytest.mark.slow
+def test_mean_clogging_time_against_the_segmented_simulator():
+    # the package's simulator (issue 3) with the segmentation's Markov rules only (no restart-mass
+    # criterion, 1 ms frames so the five-frame smoothing is short): the clogging time -- the start of
+    # the final zero-flow run -- must agree with the backward solution under the same rules
+    langevin = pytest.importorskip("hopperflow.model.langevin")
+    par = load_preset("paper-D3.86")
+    res = langevin.simulate(par, 3000, seed=11, min_flow_mass=0.0, fps=1000.0, w_zero=4.0, min_pause=0.1,
+                            end_quiet=5.0)
+    ev = res.events
+    assert not ev["censored"].any()
+    T = ev.groupby("flow_id")["duration"].sum().to_numpy()
+    fp = first_passage(par, n=3000, x_stop=4.0, x_restart=4.1, min_pause=0.1, end_quiet=5.0)
+    se = T.std(ddof=1) / math.sqrt(T.size)
+    assert abs(T.mean() - fp.mean_clog_time) < 3.5 * se
