@@ -9,15 +9,15 @@ Everything here is numba code working on plain arrays; the public wrapper is
   the chunking or the order of evaluation; normals by a 128-layer ziggurat;
 - the step of the flow rate x (two schemes, see ``docs/langevin.md``):
 
-  * ``SCHEME_CIR`` (default): in the hidden mode y = 0 the noise is sqrt(2 b x), b = delta/x0,
-    and the drift f(x) = x h(x).  Freezing h at the start of a step makes the step a CIR
-    process with zero level, whose transition is known exactly: x_new = c chi'^2_0(lam), a
-    Poisson(lam/2) mixture of Gamma laws with an atom at 0, which is the clog (exact absorption
-    probability exp(-lam/2)).  Far from x = 0 (lam >= LAM_SWITCH) the noncentral chi-square is
-    replaced by the square of a shifted Gaussian with the same two first moments (never
-    negative).  In y = 1 with x far from 0 the same step is used on x + eps/b; in y = 1 near
-    x = 0 (the pause, where the noise sqrt(2 (b x+ + eps)) is bounded away from 0) the step is
-    Euler-Maruyama on a finer sub-step;
+  * ``SCHEME_CIR`` (default), by region.  Far from x = 0 (either y): the Lamperti variable
+    z = sqrt(2 (x + eps y / b) / b), b = delta / x0, has additive noise; a stochastic Heun step
+    (explicit weak order 2 for additive noise) on the large step.  y = 0 near x = 0: f = x h(x)
+    with h frozen at the step's start makes the step a zero-level CIR process whose transition is
+    exact, x_new = c chi'^2_0(lam), a Poisson(lam/2) mixture of Gamma laws with an atom at 0 that
+    is the clog (probability exp(-lam/2)).  y = 1 near x = 0 (pauses): the noise
+    sqrt(2 (b x+ + eps)) has a kink at 0; the step keeps it KAPPA standard deviations away
+    (Heun with additive noise for x < 0, Lamperti Heun for x > 0) down to a fine Euler-Maruyama
+    step next to it;
   * ``SCHEME_EM``: plain Euler-Maruyama, dx = f dt + sqrt(2 max(g + eps y, 0) dt) N(0, 1),
     absorbed when y = 0 and x <= 0 (the reference scheme, compiled).
 
@@ -256,67 +256,6 @@ def drift_factor(x, P, table, tlo, thi):
     return -x * (x - P[P_X0]) * psi_value(x, P, table, tlo, thi) * P[P_CF]
 
 
-@njit(cache=True)
-def psi_slope(x, P, table, tlo, thi):
-    """dPsi/dx, 1/(m_L/s)."""
-    code = int(P[P_PSI])
-    if code == 0:
-        return 0.0
-    x0 = P[P_X0]
-    u = x / x0
-    if code == 1:
-        return P[P_A] / x0 * math.exp(P[P_A] * (u - 1.0))
-    if code == 2:
-        return 2.0 * P[P_A] * (u - 1.0) / x0
-    n = table.shape[0]
-    du = (thi - tlo) / (n - 1)
-    pos = (u - tlo) / du
-    if pos <= 0.0 or pos >= n - 1:
-        return 0.0
-    i = int(pos)
-    return (table[i + 1] - table[i]) / (du * x0)
-
-
-@njit(cache=True)
-def drift_and_slope(x, P, table, tlo, thi):
-    """f(x) and f'(x)."""
-    x0 = P[P_X0]
-    sc = 1.0 / (P[P_TAU0] * x0 * x0)
-    ps = psi_value(x, P, table, tlo, thi)
-    dps = psi_slope(x, P, table, tlo, thi)
-    f = -x * x * (x - x0) * ps * sc
-    fp = -(x * (3.0 * x - 2.0 * x0)) * ps * sc - x * x * (x - x0) * dps * sc
-    return f, fp
-
-
-@njit(cache=True)
-def _ll_step(x, shift, hs, b, P, table, tlo, thi, s, cache):
-    """Locally linearised step far from x = 0: the drift is linearised at x (f + f' (x - x_n)),
-    the noise 2 b (x + shift) kept exact, and x + shift is drawn as a squared Gaussian with the
-    exact mean and variance of that affine-drift CIR process.  Returns NaN if the moments do not
-    allow it (then the caller falls back to the frozen step)."""
-    f, fp = drift_and_slope(x, P, table, tlo, thi)
-    kh = fp * hs
-    if abs(kh) < 1e-6:
-        e1 = hs * (1.0 + kh * (0.5 + kh / 6.0))
-        ek = 1.0 + kh * (1.0 + 0.5 * kh)
-    else:
-        e1 = math.expm1(kh) / fp
-        ek = math.exp(kh)
-    xs = x + shift
-    alpha = f - fp * xs
-    m = xs + f * e1
-    v = 2.0 * b * (xs * ek * e1 + 0.5 * alpha * e1 * e1)
-    if not (m > 0.0 and v > 0.0):
-        return math.nan
-    disc = m * m - 0.5 * v
-    if disc <= 0.0:
-        return math.nan
-    q = 0.5 * v / (m + math.sqrt(disc))
-    z = math.sqrt(q) * rng_normal(s, cache) + math.sqrt(m - q)
-    return z * z - shift
-
-
 @njit(cache=True, inline="always")
 def _lamperti_drift(z, shift, b, P, table, tlo, thi):
     # z = sqrt(2 w / b), w = x + shift; dz = mu(z) dt + dW with mu = (f(x) - b/2) / sigma(x)
@@ -414,12 +353,6 @@ G_TENT = 14  # 1 while a restart is tentative (W >= w_zero again, but less than 
 G_R = 15  # first frame of the tentative restart
 G_MR = 16  # mass at frame G_R
 N_G = 17
-
-
-@njit(cache=True)
-def seg_reset(g):
-    for i in range(N_G):
-        g[i] = 0.0
 
 
 @njit(cache=True)
