@@ -208,6 +208,7 @@ def test_callable_psi_is_tabulated():
     ({"t_max": 0.0}, "t_max"),
     ({"fps": -3.0}, "fps"),
     ({"min_pause": 10.0}, "end_quiet"),
+    ({"start": "somewhere"}, "start"),
 ])
 def test_bad_arguments_raise_one_line_errors(kwargs, match):
     args = {"n_flows": 3, "seed": 1}

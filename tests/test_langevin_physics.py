@@ -110,3 +110,25 @@ def test_fourstate_fit_reproduces_clog_time_and_mass_distributions():
     pmf = np.array([model.pause_count_pmf(k) for k in range(3)])
     emp = np.array([np.mean(n == k) for k in range(3)])
     assert np.all(np.abs(emp - pmf) < 4 * np.sqrt(pmf * (1 - pmf) / n.size))
+
+
+def test_quasi_stationary_start_draws_from_the_flowing_part_of_the_qsd(tmp_path):
+    from hopperflow.model.fokker_planck import quasi_stationary
+
+    q = quasi_stationary(P)
+    keep = q.x >= 0.5 * P.x0
+    w = q.weights[keep]
+    m0, m1 = q.p0[keep] * w, q.p1[keep] * w
+    tot = m0.sum() + m1.sum()
+    mean_x = ((m0 + m1) * q.x[keep]).sum() / tot
+    sd_x = np.sqrt(((m0 + m1) * (q.x[keep] - mean_x) ** 2).sum() / tot)
+    frac1 = m1.sum() / tot
+    path = tmp_path / "s.h5"
+    n = 2000
+    simulate(P, n, seed=71, start="qsd", series_path=path, t_max=0.02)
+    with open_series(path) as sf:
+        x0 = np.array([sf.flow(i).x[0] for i in range(n)])
+        y0 = np.array([sf.flow(i).y[0] for i in range(n)])
+    assert x0.min() >= 0.5 * P.x0 - 1.0
+    assert abs(x0.mean() - mean_x) < 4 * sd_x / np.sqrt(n)
+    assert abs(y0.mean() - frac1) < 4 * np.sqrt(frac1 * (1 - frac1) / n)

@@ -467,7 +467,7 @@ segment_many_parallel = njit(cache=True, parallel=True)(segment_many.py_func)
 # trajectories
 # --------------------------------------------------------------------------------------------
 @njit(cache=True)
-def _trajectory(gid, key0, key1, P, S, table, o_start, o_len, o_mass, f_mass, f_x, f_y, diag):
+def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_mass, f_x, f_y, diag):
     """Simulate flow ``gid``; fill its segment rows and (if stored) its frames.
 
     diag: int64[6] = n_segments, censored, n_steps, n_frames, absorbed, y at start."""
@@ -497,13 +497,27 @@ def _trajectory(gid, key0, key1, P, S, table, o_start, o_len, o_mass, f_mass, f_
     inv_sig0 = 1.0 / math.sqrt(2.0 * eps) if eps > 0.0 else 1e300
     z0 = math.sqrt(2.0 * e_shift / b)
 
-    x = P[P_X0]
-    # y from the flow-state balance at x = x0: P(y = 1) = gamma_0 / (gamma_0 + gamma_1)
-    g0 = rate(x, 0, P)
-    g1 = rate(x, 1, P)
-    y = 0
-    if g0 > 0.0 and rng_uniform(s) * (g0 + g1) <= g0:
-        y = 1
+    if start.shape[0] == 0:
+        x = P[P_X0]
+        # y from the flow-state balance at x = x0: P(y = 1) = gamma_0 / (gamma_0 + gamma_1)
+        g0 = rate(x, 0, P)
+        g1 = rate(x, 1, P)
+        y = 0
+        if g0 > 0.0 and rng_uniform(s) * (g0 + g1) <= g0:
+            y = 1
+    else:
+        # a draw from a tabulated start distribution: rows (cdf, x, half width, y)
+        u = rng_uniform(s)
+        lo = 0
+        hi = start.shape[0] - 1
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if start[mid, 0] < u:
+                lo = mid + 1
+            else:
+                hi = mid
+        x = start[lo, 1] + (2.0 * rng_uniform(s) - 1.0) * start[lo, 2]
+        y = int(start[lo, 3])
     diag[5] = y
     clock = rng_exponential(s)
     hazard = 0.0
@@ -625,16 +639,16 @@ def _trajectory(gid, key0, key1, P, S, table, o_start, o_len, o_mass, f_mass, f_
 
 
 @njit(cache=True, parallel=True)
-def run_chunk(gid0, n, key0, key1, P, S, table, o_start, o_len, o_mass, f_mass, f_x, f_y, diag):
+def run_chunk(gid0, n, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_mass, f_x, f_y, diag):
     """Simulate flows gid0 .. gid0 + n - 1 in parallel (one trajectory per iteration)."""
     for i in prange(n):
-        _trajectory(gid0 + i, key0, key1, P, S, table, o_start[i], o_len[i], o_mass[i], f_mass[i],
+        _trajectory(gid0 + i, key0, key1, P, S, table, start, o_start[i], o_len[i], o_mass[i], f_mass[i],
                     f_x[i], f_y[i], diag[i])
 
 
 @njit(cache=True)
-def run_chunk_serial(gid0, n, key0, key1, P, S, table, o_start, o_len, o_mass, f_mass, f_x, f_y,
-                     diag):
+def run_chunk_serial(gid0, n, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_mass, f_x,
+                     f_y, diag):
     for i in range(n):
-        _trajectory(gid0 + i, key0, key1, P, S, table, o_start[i], o_len[i], o_mass[i], f_mass[i],
+        _trajectory(gid0 + i, key0, key1, P, S, table, start, o_start[i], o_len[i], o_mass[i], f_mass[i],
                     f_x[i], f_y[i], diag[i])

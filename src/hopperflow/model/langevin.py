@@ -192,6 +192,27 @@ def _settings_vector(params, *, fps, dt, pause_substeps, t_max, scheme, seg, sto
     return S, h0
 
 
+def _start_table(params: LangevinParams, start: str) -> np.ndarray:
+    """Rows (cdf, x, half width, y) of the start distribution; empty for the x0 start."""
+    if start == "x0":
+        return np.zeros((0, 4))
+    if start != "qsd":
+        raise ParameterError(f"parameter 'start' must be 'x0' or 'qsd', got {start!r}")
+    from .fokker_planck import quasi_stationary
+
+    q = quasi_stationary(params)
+    keep = q.x >= 0.5 * params.x0
+    x = q.x[keep]
+    w = q.weights[keep]
+    mass = np.r_[q.p0[keep] * w, q.p1[keep] * w]
+    if not np.isfinite(mass).all() or mass.sum() <= 0:
+        raise ParameterError("parameter 'start': the quasi-stationary state has no mass at x >= x0 / 2")
+    cdf = np.cumsum(mass) / mass.sum()
+    cdf[-1] = 1.0
+    return np.ascontiguousarray(np.column_stack([cdf, np.r_[x, x], 0.5 * np.r_[w, w],
+                                                 np.r_[np.zeros(x.size), np.ones(x.size)]]))
+
+
 @contextlib.contextmanager
 def _threads(n_threads):
     if n_threads is None:
@@ -221,7 +242,7 @@ def _keys(seed) -> tuple[np.uint64, np.uint64]:
     return np.uint64(k[0]), np.uint64(k[1])
 
 
-def _run(gid0, n, keys, P, S, table, *, cap, fcap, parallel):
+def _run(gid0, n, keys, P, S, table, start, *, cap, fcap, parallel):
     o_start = np.zeros((n, cap), np.int64)
     o_len = np.zeros((n, cap), np.int64)
     o_mass = np.zeros((n, cap))
@@ -230,7 +251,7 @@ def _run(gid0, n, keys, P, S, table, *, cap, fcap, parallel):
     f_y = np.zeros((n, fcap), np.int8)
     diag = np.zeros((n, 6), np.int64)
     fn = K.run_chunk if parallel else K.run_chunk_serial
-    fn(gid0, n, keys[0], keys[1], P, S, table, o_start, o_len, o_mass, f_mass, f_x, f_y, diag)
+    fn(gid0, n, keys[0], keys[1], P, S, table, start, o_start, o_len, o_mass, f_mass, f_x, f_y, diag)
     return o_start, o_len, o_mass, f_mass, f_x, f_y, diag
 
 
@@ -240,11 +261,12 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
              end_quiet: float = DEFAULT_END_QUIET, min_flow_mass: float = DEFAULT_MIN_FLOW_MASS,
              series_path=None, first_flow: int = 0,
              chunk_size: int | None = None, n_threads: int | None = None, progress: bool = False,
-             ) -> LangevinResult:
+             start: str = "x0") -> LangevinResult:
     """Simulate an ensemble of flows of the Langevin model and segment them into events.
 
     Each flow starts in steady flow, x = x0, with y = 1 with probability
-    gamma_0(x0) / (gamma_0(x0) + gamma_1(x0)) (the flow-state balance), and runs until the
+    gamma_0(x0) / (gamma_0(x0) + gamma_1(x0)) (the flow-state balance), or with ``start='qsd'``
+    from the flowing part (x >= x0 / 2) of the quasi-stationary state, and runs until the
     segmentation declares it over (no flow for ``end_quiet`` s) or until ``t_max``.
 
     Parameters
@@ -282,6 +304,10 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
         numba threads for this call; does not change the result.
     progress : bool
         Show a tqdm progress bar over flows.
+    start : {'x0', 'qsd'}
+        Initial state: x = x0 with y from the flow-state balance (default), or (x, y) drawn from
+        the quasi-stationary distribution of :func:`hopperflow.model.fokker_planck.quasi_stationary`
+        restricted to x >= x0 / 2 (steady flow, not a pause).
 
     Returns
     -------
@@ -310,6 +336,7 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
     seg = _segment_settings(fps, w_zero, min_pause, end_quiet, min_flow_mass)
     keys = _keys(seed)
     P, table = _param_vector(params)
+    start_table = _start_table(params, start)
     store = series_path is not None
     if chunk_size is None:
         chunk_size = _CHUNK_SERIES if store else _CHUNK_EVENTS
@@ -320,7 +347,7 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
     settings = dict(seed=seed if not isinstance(seed, np.random.SeedSequence) else seed.entropy,
                     dt=h0, pause_substeps=int(S[K.S_M]), fps=fps, t_max=t_max, scheme=scheme,
                     w_zero=seg["w_zero_value"], min_pause=seg["min_pause"], end_quiet=seg["end_quiet"],
-                    min_flow_mass=seg["min_flow_mass"],
+                    min_flow_mass=seg["min_flow_mass"], start=start,
                     first_flow=first_flow, series_path=None if series_path is None else str(series_path))
 
     writer_cm = contextlib.nullcontext(None)
@@ -342,7 +369,7 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
                 n = min(chunk_size, n_flows - lo)
                 gid0 = first_flow + lo
                 o_start, o_len, o_mass, f_mass, f_x, f_y, diag = _run(
-                    gid0, n, keys, P, S, table, cap=_SEG_CAP, fcap=fcap, parallel=True)
+                    gid0, n, keys, P, S, table, start_table, cap=_SEG_CAP, fcap=fcap, parallel=True)
                 nseg = diag[:, 0].copy()
                 # rare trajectories with more segments (or frames) than the buffers hold: run them
                 # again alone with room enough; their streams make the re-run identical.
@@ -354,8 +381,8 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
                     S_i = S.copy()
                     S_i[K.S_CAP] = cap_i
                     S_i[K.S_FCAP] = fcap_i
-                    extra[int(i)] = _run(gid0 + int(i), 1, keys, P, S_i, table, cap=cap_i, fcap=fcap_i,
-                                         parallel=False)
+                    extra[int(i)] = _run(gid0 + int(i), 1, keys, P, S_i, table, start_table, cap=cap_i,
+                                         fcap=fcap_i, parallel=False)
                 parts.append(_events_from_arrays(gid0, nseg, o_start, o_len, o_mass, diag[:, 1] != 0, fps,
                                                  extra=extra))
                 n_cens += int(np.count_nonzero(diag[:, 1]))
