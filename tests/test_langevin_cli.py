@@ -37,7 +37,7 @@ def test_simulate_writes_events_and_series(tmp_path, capsys):
 
 def test_simulate_table_output_and_progress(tmp_path, capsys):
     rc = main(["simulate", "--params", str(_params(tmp_path)), "--flows", "5", "--out",
-               str(tmp_path / "ev.csv"), "--progress"])
+               str(tmp_path / "ev.csv"), "--progress", "--start", "qsd"])
     assert rc == 0
     text = capsys.readouterr()
     assert "mean_clog_time" in text.out and "simulate" in text.err

@@ -52,6 +52,8 @@ def _segmentation_options(func):
               help="Time limit per flow, s; flows cut by it are reported censored.")
 @click.option("--scheme", type=click.Choice(["cir", "em"]), default="cir", show_default=True,
               help="Integration scheme (em: plain Euler-Maruyama).")
+@click.option("--start", type=click.Choice(["x0", "qsd"]), default="x0", show_default=True,
+              help="Initial state: x = x0, or the flowing part of the quasi-stationary state.")
 @_segmentation_options
 @click.option("--out", "out", type=click.Path(dir_okay=False), required=True,
               help="Event table to write (.parquet or .csv).")
@@ -61,7 +63,7 @@ def _segmentation_options(func):
 @click.option("--progress/--no-progress", default=None,
               help="Show a progress bar (default: when stderr is a terminal).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def simulate_cmd(params, n_flows, seed, dt, fps, t_max, scheme, w_zero, min_pause, min_flow_mass,
+def simulate_cmd(params, n_flows, seed, dt, fps, t_max, scheme, start, w_zero, min_pause, min_flow_mass,
                  end_quiet, out, series, threads, progress, as_json):
     """Simulate an ensemble of flows of the Langevin model and write its event table."""
     from ..io.events import write_events
@@ -73,7 +75,7 @@ def simulate_cmd(params, n_flows, seed, dt, fps, t_max, scheme, w_zero, min_paus
         _check_output(Path(series), None, "series")
     res = simulate(params, n_flows, seed=seed, dt=dt, fps=fps, t_max=t_max, scheme=scheme, w_zero=w_zero,
                    min_pause=min_pause, min_flow_mass=min_flow_mass, end_quiet=end_quiet,
-                   series_path=series, n_threads=threads,
+                   series_path=series, n_threads=threads, start=start,
                    progress=sys.stderr.isatty() if progress is None else progress)
     write_events(res.events, out)
     s = res.summary()
