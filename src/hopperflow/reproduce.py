@@ -48,7 +48,7 @@ _NOTES = {
     "mean_pauses": "(1-p)/p = 0.681 for p = 0.595",
     "frac_paused": "measured share; the geometric law would give 1 - p = 0.405",
     "frac_one_pause": "measured share; the geometric law would give p(1-p) = 0.241",
-    "delta_tilde_law_a": "fit of Fig. 3b inset to the Fokker-Planck fits of five simulated outlets",
+    "delta_tilde_law_a": "law fitted to the Fokker-Planck (occupation-density) fits of the flow-rate histograms of five simulated outlets",
 }
 #: Outlet sizes D/d_L of the reproduction (the paper's main outlet and four around it).
 OUTLETS: tuple[float, ...] = (3.3, 3.6, 3.86, 4.2, 4.6)
@@ -78,13 +78,12 @@ class ReproduceResult:
 def params_at_outlet(base, outlet: float, *, a: float, reference: float = MAIN_OUTLET):
     """Langevin parameters at another outlet size along the law delta_tilde^-1 = a (D/d_L)^2.
 
-    x0, tau0 and the switching rates of ``base`` are held; delta follows delta_tilde and eps scales
-    with delta (both noises shrink with the outlet), as in
-    :func:`hopperflow.fit.outlet.clog_time_along_law`.
+    x0, tau0, eps and the switching rates of ``base`` are held and delta follows delta_tilde: the
+    additive noise of a pause (external and recirculation vibration) does not depend on the outlet,
+    which is also what the joint histogram fit assumes (eps tau0 shared by all outlets).
     """
     dtil = 1.0 / (a * outlet**2)
-    delta = dtil * base.x0**2 / base.tau0
-    return base.replace(delta=delta, eps=base.eps * delta / base.delta)
+    return base.replace(delta=dtil * base.x0**2 / base.tau0)
 
 
 def _bar(progress: bool, **kw):
@@ -108,26 +107,42 @@ def pipeline_on_series(series_path, *, progress: bool = False, flows_per_chunk: 
     events : pandas.DataFrame
         The event table, as the pipeline makes it from laboratory mass series.
     w_samples : numpy.ndarray
-        Flow rates W (m_L/s) of every frame while the flows are not over (for Fig. 1b/3a).
+        Flow rates W (m_L/s, the pipeline's five-frame slope) of every frame until the clog.
+    x_samples : numpy.ndarray
+        The model's instantaneous flow rate x (m_L/s) at the same frames.
     """
     from .io.series import open_series
     from .pipeline.analyze import mass_to_events
     from .pipeline.stats import flow_rate_samples
 
     sf = open_series(series_path)
-    parts, samples = [], []
+    parts, w_samples, x_samples = [], [], []
     try:
         bar = _bar(progress, total=sf.n_flows, desc="pipeline", unit="flow")
-        for ids, off, m, _x, _y in sf.iter_chunks(flows_per_chunk):
+        for ids, off, m, x, _y in sf.iter_chunks(flows_per_chunk):
             mass = _mass_table(ids, off, m, sf.fps)
             ev = mass_to_events(mass, fps=sf.fps)
             parts.append(ev)
-            samples.append(flow_rate_samples(mass, sf.fps, events=ev))
+            w_samples.append(flow_rate_samples(mass, sf.fps, events=ev))
+            # frames from the start to the clog (the end of the last segment), as for W
+            last = ev.groupby("flow_id", sort=False).agg(start=("start", "last"), duration=("duration", "last"))
+            end = (last["start"] + last["duration"]).reindex(ids).to_numpy()
+            n_keep = np.minimum(np.diff(off), np.round(end * sf.fps).astype(np.int64))
+            keep = np.arange(x.size) - np.repeat(off[:-1], np.diff(off)) < np.repeat(n_keep, np.diff(off))
+            x_samples.append(np.asarray(x, float)[keep])
             bar.update(len(ids))
         bar.close()
     finally:
         sf.close()
-    return pd.concat(parts, ignore_index=True), np.concatenate(samples)
+    return pd.concat(parts, ignore_index=True), np.concatenate(w_samples), np.concatenate(x_samples)
+
+
+def _histogram(samples: np.ndarray, bins: int):
+    samples = samples[np.isfinite(samples)]
+    hi = np.quantile(samples, 0.999)
+    edges = np.linspace(min(-0.1 * hi, samples.min()), hi, bins + 1)
+    counts, _ = np.histogram(samples, bins=edges)
+    return edges, counts
 
 
 def _ci_normal(est, se, z=1.959963984540054):
@@ -192,7 +207,7 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     sim = simulate(params, flows, seed=seeds[0], series_path=main_series, progress=progress)
     timings["simulate"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    events, w_main = pipeline_on_series(main_series, progress=progress)
+    events, w_main, x_main = pipeline_on_series(main_series, progress=progress)
     stats = flow_statistics(events, by=None)
     stats = stats[0] if isinstance(stats, list) else stats
     timings["pipeline"] = time.perf_counter() - t0
@@ -213,34 +228,44 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
                                  "ci": [float(v) for v in stats.share_one_pause["ci"]]}
 
     # 3: outlet sizes, flow-rate histograms, Fokker-Planck fit, outlet law ------------------------
+    # The Fokker-Planck fit models the model's flow rate x: it is fitted to histograms of x over all
+    # frames until the clog, by the occupation density (what such a histogram measures).  The
+    # pipeline's W (a five-frame slope) averages fluctuations faster than 38 ms away and biases
+    # delta_tilde low; the fit to W histograms is reported beside it (docs/reproduce.md).
     t0 = time.perf_counter()
-    hists, outlets_used = [], []
+    bins = 40 if quick else 60
+    hists_x, hists_w = [], []
     bar = _bar(progress, total=len(OUTLETS), desc="outlets", unit="outlet")
     for k, D in enumerate(OUTLETS):
         if D == MAIN_OUTLET:
-            w = w_main
+            w, x = w_main, x_main
         else:
             path = work / f"series_D{D:g}.h5"
             simulate(params_at_outlet(params, D, a=law_a), n_other, seed=seeds[k + 1], series_path=path)
-            _, w = pipeline_on_series(path)
-        w = w[np.isfinite(w)]
-        hi = np.quantile(w, 0.999)
-        edges = np.linspace(min(-0.1 * hi, w.min()), hi, 61 if not quick else 41)
-        counts, _ = np.histogram(w, bins=edges)
-        hists.append((edges, counts))
-        outlets_used.append(D)
+            _, w, x = pipeline_on_series(path)
+        hists_x.append(_histogram(x, bins))
+        hists_w.append(_histogram(w, bins))
         bar.update()
     bar.close()
-    hist_fit = None
+    hist_fit = law = None
+    n_grid = 500 if quick else 800
     try:
-        hist_fit = fit_flow_rate_histograms(hists, outlets=outlets_used, n=600 if quick else 800,
+        hist_fit = fit_flow_rate_histograms(hists_x, outlets=list(OUTLETS), n=n_grid, kind="occupation",
                                             r1_over_r0=params.r1 / params.r0)
         law = fit_outlet_law(hist_fit.outlets, hist_fit.delta_tilde, hist_fit.delta_tilde_std)
         results["delta_tilde_law_a"] = {"paper": law_a, "this_run": float(law.a), "ci": _ci_normal(law.a, law.a_std)}
     except HopperflowError as exc:
         notes.append(f"Fokker-Planck histogram fit failed: {exc}")
-        law = None
         results["delta_tilde_law_a"] = {"paper": law_a, "this_run": None, "ci": [None, None]}
+    try:
+        fit_w = fit_flow_rate_histograms(hists_w, outlets=list(OUTLETS), n=n_grid, kind="occupation",
+                                         r1_over_r0=params.r1 / params.r0)
+        law_w = fit_outlet_law(fit_w.outlets, fit_w.delta_tilde, fit_w.delta_tilde_std)
+        results["delta_tilde_law_a"]["a_from_W_histograms"] = float(law_w.a)
+        notes.append(f"the same fit to histograms of the pipeline's W (five-frame slope) gives a = {law_w.a:.3f} "
+                     f"+- {law_w.a_std:.3f}: W averages fast fluctuations away and underestimates delta_tilde")
+    except HopperflowError as exc:
+        notes.append(f"Fokker-Planck fit of the W histograms failed: {exc}")
     timings["outlets"] = time.perf_counter() - t0
 
     for key, rec in results.items():
@@ -274,8 +299,8 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
                                 "predictions from the fitted p, tau_F, tau_P, m_F (lines, no further fitting)."))
     if hist_fit is not None:
         figures.append(ReportFigure("fig3a", "Fig. 3(a): flow-rate distributions and their Fokker-Planck fits",
-                                    fig3a(hist_fit), "Histograms of W over five outlet sizes (points) and the fitted "
-                                                     "quasi-stationary densities P0 + P1 (lines)."))
+                                    fig3a(hist_fit), "Histograms of the flow rate x over all frames until the clog, five outlet "
+                                                     "sizes (points), and the fitted occupation densities P0 + P1 (lines)."))
         figures.append(ReportFigure("fig3b", "Fig. 3(b): effective potentials and the outlet law",
                                     fig3b(hist_fit, law=law), "Phi(x) for each fit; inset: 1/delta_tilde against D/d_L "
                                                               "with the fitted law a (D/d_L)^2."))
