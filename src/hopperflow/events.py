@@ -513,8 +513,9 @@ def summarize_events(events: pd.DataFrame) -> dict:
 
     Notes
     -----
-    This is the complete-case estimator, adequate when censoring is rare (simulations);
-    right-censored data need the censored-data estimators of the experiment pipeline.
+    p, tau_f, tau_p and m_f are the censoring-aware maximum-likelihood estimates of
+    :meth:`hopperflow.FourStateModel.fit` (one implementation for the whole package);
+    ``mean_clog_time`` and ``mean_pauses`` are plain sample means over the complete flows.
 
     Examples
     --------
@@ -525,18 +526,18 @@ def summarize_events(events: pd.DataFrame) -> dict:
     >>> round(s["p"], 4), s["tau_f"], s["mean_clog_time"]
     (0.6667, 1.1666666666666667, 2.25)
     """
+    from .model.fourstate import FourStateModel
+
     ev = validate_events(events)
     cens_flow = ev.groupby("flow_id", sort=True)["censored"].any()
     n_flows = int(cens_flow.size)
     n_cens = int(cens_flow.sum())
-    ok = ~ev["flow_id"].map(cens_flow).to_numpy(bool)
-    e = ev[ok]
-    is_flow = (e["kind"] == "flow").to_numpy()
-    fl = e.loc[is_flow]
-    pa = e.loc[~is_flow]
-    n_complete = n_flows - n_cens
-    n_pauses = int(len(pa))
-    out = {"n_flows": n_flows, "n_censored": n_cens, "n_pauses": n_pauses}
+    fit = FourStateModel.fit(ev)
+    out = {"n_flows": n_flows, "n_censored": n_cens, "n_pauses": int(fit.n_pauses)}
+    for name in ("p", "tau_f", "tau_p", "m_f"):
+        out[name], out[f"{name}_se"] = float(getattr(fit, name)), float(fit.stderr[name])
+    e = ev[~ev["flow_id"].map(cens_flow).to_numpy(bool)]
+    per_flow = e.groupby("flow_id", sort=True)
 
     def mean_se(v):
         v = np.asarray(v, float)
@@ -545,14 +546,6 @@ def summarize_events(events: pd.DataFrame) -> dict:
         se = float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else float("nan")
         return float(v.mean()), se
 
-    n_stop = n_complete + n_pauses
-    p = n_complete / n_stop if n_stop else float("nan")
-    out["p"] = p
-    out["p_se"] = float(np.sqrt(p * (1 - p) / n_stop)) if n_stop else float("nan")
-    out["tau_f"], out["tau_f_se"] = mean_se(fl["duration"])
-    out["tau_p"], out["tau_p_se"] = mean_se(pa["duration"])
-    out["m_f"], out["m_f_se"] = mean_se(fl["mass"])
-    per_flow = e.groupby("flow_id", sort=True)
     out["mean_clog_time"], out["mean_clog_time_se"] = mean_se(per_flow["duration"].sum())
     out["mean_pauses"], out["mean_pauses_se"] = mean_se((per_flow["kind"].count() - 1) / 2)
     return out
