@@ -67,7 +67,9 @@ def main(argv: list[str]) -> int:
     _ensure_env("ml,dask,dem,test")
     _ensure_browser()
     args = [str(BIN / "python"), "-m", "pytest", "-n", "2", "--dist", "loadfile", *rest]
-    return subprocess.call(args, cwd=ROOT)
+    # two pytest workers on two cores: threaded BLAS in each would oversubscribe them badly
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    return subprocess.call(args, cwd=ROOT, env=env)
 
 
 if __name__ == "__main__":

@@ -10,12 +10,20 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 from .errors import ConvergenceError, DataFileError, HopperflowError, ParameterError, SchemaError
-from .events import EVENT_COLUMNS, validate_events
+from .events import EVENT_COLUMNS, flow_rate, segment, summarize_events, validate_events
 from .io.events import read_events, write_events
+from .io.mass import read_mass, write_mass
+from .io.series import open_series
+from .io.tracks import read_tracks
+from .model.first_passage import FirstPassageResult, first_passage
+from .model.fokker_planck import OccupationResult, QSDResult, occupation_density, quasi_stationary
 from .model.fourstate import FourStateModel
 from .model.fourstate_fit import ClogTimeGoodnessOfFit, FourStateFit
+from .model.langevin import LangevinResult, simulate
 from .model.params import LangevinParams
+from .model.potential import barrier, effective_potential
 from .model.presets import load_preset, preset_names
+from .pipeline import TrackMetadata, analyze_tracks, flow_statistics, synthetic_recording
 
 __all__ = [
     "__version__",
@@ -28,6 +36,27 @@ __all__ = [
     "validate_events",
     "read_events",
     "write_events",
+    "segment",
+    "flow_rate",
+    "summarize_events",
+    "read_mass",
+    "write_mass",
+    "read_tracks",
+    "open_series",
+    "simulate",
+    "LangevinResult",
+    "quasi_stationary",
+    "QSDResult",
+    "occupation_density",
+    "OccupationResult",
+    "first_passage",
+    "FirstPassageResult",
+    "effective_potential",
+    "barrier",
+    "TrackMetadata",
+    "analyze_tracks",
+    "flow_statistics",
+    "synthetic_recording",
     "FourStateModel",
     "FourStateFit",
     "ClogTimeGoodnessOfFit",
