@@ -38,3 +38,14 @@ def test_bad_input_exits_2_with_one_line(extra, word):
     assert word in proc.stderr
     assert "Traceback" not in proc.stderr
     assert proc.stdout == ""
+
+
+def test_plot_writes_the_fig2_layout(tmp_path, capsys):
+    out = tmp_path / "fig2.png"
+    assert main(ARGS + ["--plot", str(out), "--flows", "3000", "--seed", "2"]) == 0
+    import matplotlib.pyplot as plt
+
+    img = plt.imread(out)
+    assert img.shape[1] > 2.5 * img.shape[0]  # four panels side by side, (b)-(e)
+    assert main(ARGS + ["--plot", str(tmp_path / "fig2.bmp")]) == 2
+    assert "unknown figure format" in capsys.readouterr().err
