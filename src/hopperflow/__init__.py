@@ -23,6 +23,8 @@ from .model.langevin import LangevinResult, simulate
 from .model.params import LangevinParams
 from .model.potential import barrier, effective_potential
 from .model.presets import load_preset, preset_names
+from .arches import ArchDensityMap, ArchFinder, ClogPredictor, Outlet, compare_features, evaluate_classifiers, find_arch, find_arches
+from .io.snapshots import read_snapshots
 from .pipeline import TrackMetadata, analyze_tracks, flow_statistics, synthetic_recording
 
 __all__ = [
@@ -57,6 +59,15 @@ __all__ = [
     "analyze_tracks",
     "flow_statistics",
     "synthetic_recording",
+    "Outlet",
+    "ArchFinder",
+    "find_arch",
+    "find_arches",
+    "ArchDensityMap",
+    "compare_features",
+    "evaluate_classifiers",
+    "ClogPredictor",
+    "read_snapshots",
     "FourStateModel",
     "FourStateFit",
     "ClogTimeGoodnessOfFit",

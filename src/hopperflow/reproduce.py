@@ -345,7 +345,7 @@ def _arches_stage(notes: list, progress: bool):
     from .report import ReportFigure
 
     meta = sample["meta"]
-    outlet = Outlet(center=tuple(meta["outlet_center"]), width=float(meta["outlet_width"]), y_up=bool(meta["y_up"]))
+    outlet = Outlet.from_meta(meta)  # rounded corners and wedge angle of the virtual hopper included
     arches = find_arches(sample["snapshots"], outlet)
     ok = arches[(arches["status"] == "ok") & arches["outcome"].isin(["pause", "clog"])]
     summary = {"arch events": int(len(arches)), "arches found": int(len(ok))}
