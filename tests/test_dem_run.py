@@ -3,7 +3,8 @@
 Checks: the run completes and writes the documented files; the engine's exits agree with the
 grains' own tracks; recirculation conserves the number of grains and puts grains back without
 overlap; stop snapshots hold every grain with a known outcome; a killed run resumes and gives the
-same flows as an unbroken one; bad input gives exit 2 with completed flows kept.
+same flows as an unbroken one; bad input gives exit 2 with completed flows kept; the pipeline's
+M(t) from the tracks agrees with the engine's exits.
 """
 import json
 import os
@@ -218,3 +219,41 @@ def test_lammps_error_keeps_completed_flows(run2, tmp_path, monkeypatch, capsys)
     assert len(pd.read_parquet(out / "flows.parquet")) == 2
     with pytest.raises(LammpsError):
         run_dem(small_config(), n_flows=3, seed=11, out=out)
+
+
+def _beyond_fraction(x, y, d, xc, yc, R, n=20000, seed=0):
+    """Monte Carlo fraction of each disk beyond the semicircular boundary (inside radius R or below y=yc)."""
+    rng = np.random.default_rng(seed)
+    u = rng.random((n, 2))
+    rr, ph = np.sqrt(u[:, 0]), 2 * np.pi * u[:, 1]
+    px = x[:, None] + (d[:, None] / 2) * (rr * np.cos(ph))[None, :] - xc
+    py = y[:, None] + (d[:, None] / 2) * (rr * np.sin(ph))[None, :] - yc
+    return ((px ** 2 + py ** 2 < R ** 2) | (py < 0)).mean(axis=1)
+
+
+def test_pipeline_mass_agrees_with_truth(run2, tmp_path):
+    """hopperflow analyze on the tracks: per flow, M_end = truth + (beyond at the end - beyond at frame 0).
+
+    The pipeline counts mass across a semicircle of radius D/2 upstream of the outlet, by area
+    fraction; the engine counts a whole grain when its centre passes the outlet line.  The two differ
+    only by the grains straddling the semicircle at a flow's first and last frame (the arch), which
+    is computed here independently.
+    """
+    meta = json.loads((run2.out / "meta.json").read_text())
+    (xc, yc), D = meta["outlet_center"], meta["outlet_width"]
+    mass_out = tmp_path / "mass.parquet"
+    rc = main(["analyze", str(run2.out / "tracks.parquet"), "--fps", "130", "--outlet-center", str(xc), str(yc),
+               "--outlet-width", str(D), "--y-up", "--out", str(tmp_path / "events.parquet"),
+               "--mass-out", str(mass_out)])
+    assert rc == 0
+    pm = pd.read_parquet(mass_out).groupby("flow_id")["mass"].last()
+    tracks = pd.read_parquet(run2.out / "tracks.parquet")
+    truth = pd.read_parquet(run2.out / "truth.parquet").groupby("flow_id")["mass"].sum()
+    for fid, g in tracks.groupby("flow_id"):
+        ends = []
+        for fr in (0, g["frame"].max()):
+            s = g[g["frame"] == fr]
+            frac = _beyond_fraction(s["x"].to_numpy(), s["y"].to_numpy(), s["diameter"].to_numpy(), xc, yc, D / 2)
+            ends.append(float((frac * (s["diameter"].to_numpy() / 8.6) ** 2).sum()))
+        expected = truth.get(fid, 0.0) + ends[1] - ends[0]
+        assert pm.loc[fid] == pytest.approx(expected, abs=0.1)
