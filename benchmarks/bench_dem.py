@@ -41,20 +41,27 @@ def measure(cfg: DEMConfig, seconds: float, seed: int = 1) -> dict:
     t_fill = time.process_time() - t
     omax, omean, o99 = rest_overlaps(h)
     nfr = int(round(seconds * cfg.protocol.fps))
+    npulse = int(round(cfg.vibration.pulse_duration * cfg.protocol.fps))
     h.cmd("reset_timestep 0")
     h._pulse_on(0.0)
-    h.run_frames(int(round(cfg.vibration.pulse_duration * cfg.protocol.fps)))
-    h._pulse_off()
-    h.run_frames(1)
-    t = time.process_time()
     left = 0
-    for _ in range(nfr):
+
+    def frame():
+        nonlocal left
         h.run_frames(1)
         pos = h.positions()
         gone = np.flatnonzero(pos[:, 1] < -cfg.output.track_below * h.d_L)
-        if gone.size:
+        if gone.size:  # recirculation, as in a flow
             left += gone.size
             h._reinsert(gone)
+
+    for _ in range(npulse):
+        frame()
+    h._pulse_off()
+    frame()
+    t = time.process_time()
+    for _ in range(nfr):
+        frame()
     cpu = time.process_time() - t
     h.close()
     return {"cpu_per_sim_s": cpu / seconds, "fill_cpu_s": t_fill, "grains_out": left,
