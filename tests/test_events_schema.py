@@ -65,3 +65,14 @@ def test_reader_rejects_files_that_are_not_tables(tmp_path):
         read_events(tmp_path / "missing.parquet")
     with pytest.raises(DataFileError, match="format"):
         write_events(_table(), tmp_path / "e.xlsx")
+
+
+def test_written_files_have_ordinary_permissions(tmp_path):
+    import os
+    import stat
+
+    ev = FourStateModel(0.6, 0.8, 1.3, 70.0).sample(5, seed=0)
+    path = write_events(ev, tmp_path / "e.parquet")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask

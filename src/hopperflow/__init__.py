@@ -24,6 +24,7 @@ from .model.params import LangevinParams
 from .model.potential import barrier, effective_potential
 from .model.presets import load_preset, preset_names
 from .arches import ArchDensityMap, ArchFinder, ClogPredictor, Outlet, compare_features, evaluate_classifiers, find_arch, find_arches
+from .dem import DEMConfig, load_dem_config, load_dem_sample, run_dem
 from .io.snapshots import read_snapshots
 from .pipeline import TrackMetadata, analyze_tracks, flow_statistics, synthetic_recording
 
@@ -68,6 +69,10 @@ __all__ = [
     "evaluate_classifiers",
     "ClogPredictor",
     "read_snapshots",
+    "DEMConfig",
+    "load_dem_config",
+    "load_dem_sample",
+    "run_dem",
     "FourStateModel",
     "FourStateFit",
     "ClogTimeGoodnessOfFit",
