@@ -141,7 +141,7 @@ def validate_events(events: pd.DataFrame, *, source: str = "events") -> pd.DataF
     if (df["duration"] < 0).any():
         pos = int(np.flatnonzero(df["duration"].to_numpy() < 0)[0])
         raise SchemaError(
-            f"{source}: {_row_label(df, pos)}: column 'duration' is negative ({df['duration'].iloc[pos]!r})"
+            f"{source}: {_row_label(df, pos)}: column 'duration' is negative ({float(df['duration'].iloc[pos])!r})"
         )
     if "censored" in df.columns:
         cens = df["censored"]

@@ -22,8 +22,8 @@ _UNITS = {"mean_pauses": "", "mean_mass": "m_L", "tau_plus": "s", "tau_minus": "
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a table.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
               help="Write the Fig. 2(b)-(e) figure (predictions over a sampled ensemble) to FILE (.png, .pdf, .svg).")
-@click.option("--flows", type=int, default=42_000, show_default=True, help="Flows in the sampled ensemble of --plot.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the sampled ensemble of --plot.")
+@click.option("--flows", type=click.IntRange(min=1), default=42_000, show_default=True, help="Flows in the sampled ensemble of --plot.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the sampled ensemble of --plot.")
 def fourstate(p, tau_f, tau_p, m_f, as_json, plot_path, flows, seed):
     """Predictions of the four-state model (paper Eqs. 3-4): pauses, mass, clogging-time law."""
     model = FourStateModel(p=p, tau_f=tau_f, tau_p=tau_p, m_f=m_f)

@@ -36,7 +36,11 @@ def atomic_path(path, *, suffix: str | None = None):
         raise DataFileError(f"{final}: output folder {parent} does not exist")
     if not os.access(parent, os.W_OK):
         raise DataFileError(f"{final}: output folder {parent} is not writable")
-    fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=(final.suffix if suffix is None else suffix) + ".part", dir=parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=(final.suffix if suffix is None else suffix) + ".part",
+                                   dir=parent)
+    except OSError as exc:
+        raise DataFileError(f"{final}: cannot write in {parent} ({exc.strerror or exc})") from None
     os.close(fd)
     tmp_path = Path(tmp)
     try:

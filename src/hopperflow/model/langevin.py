@@ -218,8 +218,14 @@ def _threads(n_threads):
     if n_threads is None:
         yield
         return
+    from .._validate import count as _count
+
+    n = _count("n_threads", n_threads, minimum=1)
+    if n > numba.config.NUMBA_NUM_THREADS:
+        raise ParameterError(f"parameter 'n_threads' must be between 1 and {numba.config.NUMBA_NUM_THREADS} "
+                             f"(the threads numba has on this machine), got {n}")
     old = numba.get_num_threads()
-    numba.set_num_threads(int(n_threads))
+    numba.set_num_threads(n)
     try:
         yield
     finally:

@@ -85,6 +85,8 @@ def fig2(events: pd.DataFrame, model=None, *, bins: int = 40, max_pauses: int = 
             dens = h / (len(comp) * width)  # share of all flows: the curves are P(N) p_{T_N}
             ax_c.plot(0.5 * (e[1:] + e[:-1])[h > 0], dens[h > 0], "o", ms=3, color=line.get_color(), label=f"N={n}")
     ax_c.set_yscale("log")
+    lo, hi = ax_c.get_ylim()
+    ax_c.set_ylim(max(lo, hi * 1e-5), hi)  # the model curves reach far below the data near t = 0
     ax_c.set_xlabel("t (s)")
     ax_c.set_ylabel("P(N) p_{T_N}(t) (1/s)")
     ax_c.legend(fontsize=7)
