@@ -25,11 +25,28 @@ def _read_starts(path):
     return {f: (v[0] if len(v) == 1 else v) for f, v in out.items()}
 
 
+def _is_mass_series(path, key) -> bool:
+    """Whether a file holds a mass series (flow_id, frame, t, mass) rather than tracks, by its columns."""
+    suffix = Path(path).suffix.lower()
+    cols: list[str] = []
+    try:
+        if suffix in (".parquet", ".pq"):
+            import pyarrow.parquet as pq
+
+            cols = list(pq.read_schema(path).names)
+        elif suffix == ".csv":
+            with open(path, newline="") as fh:
+                cols = [c.strip() for c in fh.readline().split(",")]
+    except (OSError, ValueError):
+        return False  # the tracks reader reports what is wrong with the file
+    return {"flow_id", "frame", "mass"} <= set(cols) and "particle" not in cols
+
+
 @click.command("analyze")
 @click.argument("tracks", type=click.Path(dir_okay=False))
 @click.option("--fps", type=float, default=130.0, show_default=True, help="Frame rate, frames/s.")
-@click.option("--outlet-center", type=(float, float), required=True, help="Outlet centre X Y, track units.")
-@click.option("--outlet-width", type=float, required=True, help="Outlet width D, track units.")
+@click.option("--outlet-center", type=(float, float), default=None, help="Outlet centre X Y, track units (tracks input).")
+@click.option("--outlet-width", type=float, default=None, help="Outlet width D, track units (tracks input).")
 @click.option("--out", "out", type=click.Path(dir_okay=False), required=True, help="Event table (.parquet or .csv).")
 @click.option("--mass-out", type=click.Path(dir_okay=False), default=None, help="Mass series flow_id, frame, t, mass.")
 @click.option("--y-up", is_flag=True, help="y grows upwards (default: image coordinates, y down).")
@@ -52,13 +69,39 @@ def _read_starts(path):
 @click.option("--progress/--no-progress", default=True, help="Progress bar on chunked reads.")
 def analyze(tracks, fps, outlet_center, outlet_width, out, mass_out, y_up, pixel_scale, diameters, starts, key,
             chunk_rows, by, w_zero, min_pause, split, strict, as_json, progress):
-    """Tracked grains -> ejected mass M(t) -> flows, pauses and clogs (event table)."""
+    """Tracked grains -> ejected mass M(t) -> flows, pauses and clogs (event table).
+
+    TRACKS is a trackpy table (frame, particle, x, y, diameter or size class), or an already
+    reduced mass series (flow_id, frame, t, mass; recognised by its columns), which goes straight
+    to the segmentation.
+    """
     from .. import events as E
+    from ..errors import ParameterError
     from ..io.events import write_events
     from ..io.mass import write_mass
     from ..pipeline.analyze import analyze_tracks
     from ..pipeline.meta import TrackMetadata
     from ..pipeline.report import PipelineWarning
+
+    if _is_mass_series(tracks, key):
+        from ..io.mass import read_mass
+        from ..pipeline.analyze import mass_to_events
+
+        mass = read_mass(tracks)
+        ev = mass_to_events(mass, fps=fps, w_zero=E.DEFAULT_W_ZERO if w_zero is None else w_zero,
+                            min_pause=E.DEFAULT_MIN_PAUSE if min_pause is None else min_pause, source=str(tracks))
+        write_events(ev, out)
+        if mass_out is not None:
+            write_mass(mass, mass_out)
+        n_flows = int(ev["flow_id"].nunique()) if len(ev) else 0
+        if as_json:
+            echo_json({"input": "mass series", "n_flows_analysed": n_flows, "events": len(ev)})
+        else:
+            echo_table([("input", "mass series", ""), ("flows analysed", n_flows, ""), ("events", len(ev), "rows")])
+            click.echo(f"events written to {out}")
+        return 0
+    if outlet_center is None or outlet_width is None:
+        raise ParameterError("options --outlet-center X Y and --outlet-width D are required for a tracks table")
 
     meta = TrackMetadata(outlet_center=outlet_center, outlet_width=outlet_width, fps=fps, pixel_scale=pixel_scale,
                          diameters=diameters, y_up=y_up)
