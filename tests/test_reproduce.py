@@ -37,7 +37,9 @@ def test_results_json(run):
     # c is the weight of tau_+ (0.697 from the paper's own p, tau_F, tau_P), not the printed 0.301
     assert abs(data["c"]["this_run"] - 0.697) < 0.03
     a = data["delta_tilde_law_a"]["this_run"]
-    assert a is None or (math.isfinite(a) and a > 0)
+    lo, hi = data["delta_tilde_law_a"]["ci"]
+    # the law the outlets were simulated with (a = 0.89) is recovered by the Fokker-Planck fits
+    assert math.isfinite(a) and abs(a - 0.89) < max(4 * (hi - lo) / 3.92, 0.05)
     assert data["_meta"]["seed"] == 3
 
 

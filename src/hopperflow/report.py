@@ -145,9 +145,10 @@ def write_report(path, *, title: str, results: dict, figures: list[ReportFigure]
     rows = []
     for key, rec in results.items():
         paper, this, ci = rec.get("paper"), rec.get("this_run"), rec.get("ci") or [None, None]
+        ref = rec.get("paper_consistent", paper)  # a printed number known to be a typo is compared in its corrected form
         cls = ""
-        if paper is not None and ci[0] is not None and ci[1] is not None:
-            cls = "agree" if ci[0] <= paper <= ci[1] else "disagree"
+        if ref is not None and ci[0] is not None and ci[1] is not None:
+            cls = "agree" if ci[0] <= ref <= ci[1] else "disagree"
         rows.append(
             f"<tr><td class='key'>{html.escape(key)}</td><td>{_fmt(paper)}</td><td class='{cls}'>{_fmt(this)}</td>"
             f"<td>{_fmt(ci[0])} &ndash; {_fmt(ci[1])}</td><td>{html.escape(rec.get('unit', ''))}</td>"

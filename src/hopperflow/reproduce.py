@@ -32,7 +32,7 @@ __all__ = ["PAPER_VALUES", "OUTLETS", "ReproduceResult", "reproduce"]
 
 log = logging.getLogger(__name__)
 
-#: The paper's numbers (D = 3.86 d_L; c as printed, see docs/fourstate.md).
+#: The paper's numbers as printed (D = 3.86 d_L; see docs/fourstate.md for c).
 PAPER_VALUES: dict[str, float] = {
     "p": 0.595, "mean_pauses": 0.682, "tau_f": 0.77, "tau_p": 1.26, "m_f": 69.4, "mean_mass": 116.7,
     "tau_plus": 2.856, "tau_minus": 0.580, "c": 0.301, "frac_paused": 0.38, "frac_one_pause": 0.21,
@@ -42,13 +42,15 @@ _UNITS = {"p": "", "mean_pauses": "", "tau_f": "s", "tau_p": "s", "m_f": "m_L", 
           "tau_plus": "s", "tau_minus": "s", "c": "", "frac_paused": "", "frac_one_pause": "",
           "delta_tilde_law_a": ""}
 _NOTES = {
-    "c": "weight of the tau_+ term; the paper's printed 0.301 is the weight 1 - c of the tau_- term (docs/fourstate.md)",
+    "c": "weight of the tau_+ term (Eq. 4); the paper prints 0.301, which is the weight 1 - c of the tau_- term: "
+         "its own p, tau_F, tau_P give c = 0.697 (docs/fourstate.md)",
     "tau_plus": "derived from the paper's own p, tau_F, tau_P: 2.837 s (docs/fourstate.md)",
     "tau_minus": "derived from the paper's own p, tau_F, tau_P: 0.575 s (docs/fourstate.md)",
     "mean_pauses": "(1-p)/p = 0.681 for p = 0.595",
     "frac_paused": "measured share; the geometric law would give 1 - p = 0.405",
     "frac_one_pause": "measured share; the geometric law would give p(1-p) = 0.241",
-    "delta_tilde_law_a": "law fitted to the Fokker-Planck (occupation-density) fits of the flow-rate histograms of five simulated outlets",
+    "delta_tilde_law_a": "self-consistency check: the outlets are simulated along the law with a = 0.89, and the law is "
+                         "fitted to the Fokker-Planck (occupation-density) fits of their flow-rate histograms",
 }
 #: Outlet sizes D/d_L of the reproduction (the paper's main outlet and four around it).
 OUTLETS: tuple[float, ...] = (3.3, 3.6, 3.86, 4.2, 4.6)
@@ -259,7 +261,7 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
         results["delta_tilde_law_a"] = {"paper": law_a, "this_run": None, "ci": [None, None]}
     try:
         fit_w = fit_flow_rate_histograms(hists_w, outlets=list(OUTLETS), n=n_grid, kind="occupation",
-                                         r1_over_r0=params.r1 / params.r0)
+                                         r1_over_r0=params.r1 / params.r0, max_nfev=200)
         law_w = fit_outlet_law(fit_w.outlets, fit_w.delta_tilde, fit_w.delta_tilde_std)
         results["delta_tilde_law_a"]["a_from_W_histograms"] = float(law_w.a)
         notes.append(f"the same fit to histograms of the pipeline's W (five-frame slope) gives a = {law_w.a:.3f} "
@@ -268,6 +270,8 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
         notes.append(f"Fokker-Planck fit of the W histograms failed: {exc}")
     timings["outlets"] = time.perf_counter() - t0
 
+    # the printed c is 1 - c; the report colours this row against the value consistent with the paper
+    results["c"]["paper_consistent"] = 0.697
     for key, rec in results.items():
         rec["unit"] = _UNITS[key]
         if key in _NOTES:

@@ -346,9 +346,14 @@ def sweep_figure(table: pd.DataFrame, axis: str):
         label = ", ".join(f"{o}={v:g}" for o, v in zip(others, gkey if isinstance(gkey, tuple) else (gkey,))) or None
         for ax, name in zip(axes.flat, labels):
             if name in sub:
-                line = ax.errorbar(sub[axis], sub[name], yerr=sub.get(f"{name}_se"), fmt="o", ms=4, capsize=2, label=label)
+                # a point whose statistic could not be estimated (no pauses, no prediction) is NaN, not None
+                yv = pd.to_numeric(sub[name], errors="coerce").astype(float)
+                err = sub.get(f"{name}_se")
+                err = None if err is None else pd.to_numeric(err, errors="coerce").astype(float).fillna(0.0)
+                line = ax.errorbar(sub[axis], yv, yerr=err, fmt="o", ms=4, capsize=2, label=label)
                 if f"fp_{name}" in sub:
-                    ax.plot(sub[axis], sub[f"fp_{name}"], "-", color=line[0].get_color(), lw=1)
+                    ax.plot(sub[axis], pd.to_numeric(sub[f"fp_{name}"], errors="coerce").astype(float), "-",
+                            color=line[0].get_color(), lw=1)
     for ax, name in zip(axes.flat, labels):
         ax.set_ylabel(labels[name])
     for ax in axes[1]:
