@@ -57,7 +57,9 @@ def time_to_solution(params, n_flows, ref_dt, threads):
 
 def steps_per_second(params, numpy_rate):
     print("== trajectory-steps per second ==")
-    n = 3000
+    # large enough that the serial per-chunk bookkeeping does not hide the kernel's scaling
+    # (at 3,000 flows the default scheme showed 1.1x from the second core, at 20,000 1.9x)
+    n = 20_000
     out = {}
     for scheme, dt in (("em", params.tau0 / 160), ("cir", None)):
         for threads in (1, 2):
