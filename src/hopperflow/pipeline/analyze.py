@@ -14,7 +14,7 @@ import pandas as pd
 from .. import events as _events
 from ..errors import ParameterError
 from ..io.tracks import check_outlet_in_view, iter_tracks, read_tracks, validate_tracks
-from .mass import MassAccumulator, _TrackOrderError, _assemble, _empty_mass, _py, ejected_mass
+from .mass import check_orientation, MassAccumulator, _TrackOrderError, _assemble, _empty_mass, _py, ejected_mass
 from .meta import TrackMetadata
 from .report import PipelineReport
 
@@ -553,5 +553,6 @@ def _stream_by_frame(path, meta, report, *, source, columns, key, chunk_rows, on
             report.count(k, v)
         report.flows_analysed.append(flow)
         pieces.append((flow, frames, mass))
+    check_orientation(report)
     return _assemble(pieces, meta.fps)
 

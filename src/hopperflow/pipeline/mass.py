@@ -494,7 +494,10 @@ class MassAccumulator:
             out[1] = int((late & (self._first_phi[: self._n] > 0)).sum())
         mass = np.cumsum(inc[:nf] + np.cumsum(dinc)[:nf])
         frames = np.arange(self._fbase, self._fmax + 1, dtype=np.int64)
+        at_start = self._first_f[: self._n] == self._fbase
         counters = {
+            "grains_at_start": int(at_start.sum()),
+            "beyond_at_start": int((at_start & (self._first_phi[: self._n] > 0.5)).sum()),
             "relinked": int(out[0]),
             "entered_beyond": int(out[1]),
             "gaps_interpolated": int(self._stats[0]),
@@ -632,7 +635,22 @@ def ejected_mass(tracks: pd.DataFrame, meta: TrackMetadata, *, source: str = "tr
         report.flows_analysed.append(_py(flow))
         report.n_rows += e - s
         pieces.append((flow, frames, mass))
+    check_orientation(report)
     return _assemble(pieces, meta.fps)
+
+
+def check_orientation(report) -> None:
+    """Warn when most grains start beyond the mass boundary: the y orientation is probably wrong.
+
+    In a hopper recording nearly every grain in view starts upstream of the outlet; with image
+    coordinates read as y-up (or the reverse) the hopper appears below the outlet line.
+    """
+    n0 = report.counters.get("grains_at_start", 0)
+    beyond = report.counters.get("beyond_at_start", 0)
+    if n0 >= 10 and beyond > 0.8 * n0:
+        report.note(f"{beyond} of {n0} grains start beyond the mass boundary: the y orientation is probably "
+                    "wrong (image coordinates, y down, are the default; use --y-up / y_up=True for y up, or "
+                    "the reverse)", warn=True)
 
 
 def _py(v):
