@@ -323,7 +323,14 @@ def first_passage(params: LangevinParams, *, n: int = 2000, x_stop=None, x_resta
     final_time = w_stop[:nt] @ runs["clog_time"] if math.isinf(t_end) else math.nan
     clogs = w_stop[nt] + w_stop[:nt] @ runs["clog"]
     if not math.isclose(clogs, 1.0, rel_tol=1e-6):
-        raise ConvergenceError(f"first passage: the clog is reached with probability {clogs:.6g}, not 1; refine the grid")
+        if params.delta_tilde < 2e-3:
+            # the barrier ~ 1/(6 delta_tilde) makes the clog so rare that the linear solves lose it
+            raise ConvergenceError(
+                f"first passage: delta_tilde = {params.delta_tilde:.3g} puts the clog behind a barrier of about "
+                f"{1 / (6 * params.delta_tilde):.0f} (units of the noise): clogging is too rare to resolve "
+                "(mean clogging time beyond double precision); use a larger delta_tilde")
+        raise ConvergenceError(f"first passage: the clog is reached with probability {float(clogs):.6g}, not 1; "
+                               "refine the grid (increase n)")
     # direct check: mean absorption time from the start
     whole = _Phase(op, np.ones(op.size, bool), [], "absorption")
     T_abs = whole.solve(np.ones(op.size))
