@@ -55,6 +55,31 @@ def time_to_solution(params, n_flows, ref_dt, threads):
     return steps / c_ref
 
 
+def numpy_full_width_rate(params, dt, width=8192, n_steps=400, seed=0) -> float:
+    """Steps per CPU-second of a full-width vectorised numpy Euler-Maruyama step of the model.
+
+    The time-to-solution reference drops trajectories as they clog, so its late steps run on
+    short arrays; this loop keeps every slot busy (a clogged slot restarts at x0), which is the
+    fairest per-step comparison for a vectorised implementation.
+    """
+    rng = np.random.default_rng(seed)
+    x0, c_f, b, eps = params.x0, 1.0 / (params.tau0 * params.x0**2), params.delta / params.x0, params.eps
+    r0u, r1u = params.r0 / x0, params.r1 / x0
+    x = np.full(width, x0)
+    y = rng.random(width) < params.r0 / (params.r0 + params.r1)
+    m = np.zeros(width)
+    c = time.process_time()
+    for _ in range(n_steps):
+        xp = np.maximum(x, 0.0)
+        xn = x + (x * x) * (x0 - x) * c_f * dt + np.sqrt(2.0 * dt * (b * xp + eps * y)) * rng.standard_normal(width)
+        m += 0.5 * dt * (x + xn)
+        y ^= rng.random(width) < -np.expm1(-dt * np.where(y, r1u, r0u) * xp)
+        x = xn
+        dead = ~y & (x <= 0.0)
+        x[dead] = x0
+    return width * n_steps / (time.process_time() - c)
+
+
 def steps_per_second(params, numpy_rate):
     print("== trajectory-steps per second ==")
     # large enough that the serial per-chunk bookkeeping does not hide the kernel's scaling
@@ -73,7 +98,12 @@ def steps_per_second(params, numpy_rate):
             out[(scheme, threads, "cpu")] = r.n_steps / cpu
             print(f"numba {scheme:3s} {threads} thread(s): {r.n_steps / el:10.3g} steps/s wall, "
                   f"{r.n_steps / cpu:10.3g} steps per CPU-second")
-    print(f"numpy EM (1 core)    : {numpy_rate:10.3g} steps per CPU-second")
+    print(f"numpy EM (1 core)    : {numpy_rate:10.3g} steps per CPU-second (the time-to-solution reference)")
+    full = numpy_full_width_rate(params, params.tau0 / 80)
+    print(f"numpy EM full width  : {full:10.3g} steps per CPU-second (8192 slots always busy)")
+    if ("em", 1) in out:
+        print(f"per core, numba EM / full-width numpy EM: {out[('em', 1, 'cpu')] / full:.2f}x; "
+              f"default scheme: {out[('cir', 1, 'cpu')] / full:.2f}x")
     if ("em", 1) in out:
         print(f"per core, numba EM / numpy EM: {out[('em', 1, 'cpu')] / numpy_rate:.2f}x (per CPU-second)")
     if ("em", 2) in out:
