@@ -35,3 +35,15 @@ def test_bad_targets():
         refine_by_simulation(TRUTH, {"p": 0.5, "tau_f": 1.0, "m_f": 3.0})
     with pytest.raises(ParameterError, match="targets.p"):
         refine_by_simulation(TRUTH, {"p": 1.5, "tau_f": 1.0, "tau_p": 1.0, "m_f": 3.0})
+
+
+@pytest.mark.slow
+def test_shipped_preset_reproduces_the_paper_statistics_by_simulation():
+    from hopperflow import load_preset
+
+    fit = FourStateModel.fit(simulate(load_preset("paper-D3.86"), 20000, seed=424242).events)
+    targets = {"p": 0.595, "tau_f": 0.77, "tau_p": 1.26, "m_f": 69.4}
+    for k, target in targets.items():
+        est, se = getattr(fit, k), fit.stderr[k]
+        # the 3% band, with the Monte Carlo error of this ensemble added
+        assert abs(est / target - 1) < 0.03 + 3 * se / target, (k, est, se)
