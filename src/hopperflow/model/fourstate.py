@@ -214,6 +214,9 @@ class FourStateModel:
         return w[keep], (ka + kb + j[keep]).astype(float), a
 
     def _mixture_eval(self, t: np.ndarray, n_pauses: int, which: str) -> np.ndarray:
+        # Gamma(s, rate a) at t is a * Poisson(s - 1; x = a t): for a group of nearby x only the
+        # shapes within ~40 standard deviations of x contribute; shapes below (above) the window add
+        # their whole weight to the cdf (sf) and nothing to the pdf.
         w, shapes, rate = self._mixture(n_pauses)
         out = np.zeros_like(t)
         pos = t > 0
@@ -222,20 +225,35 @@ class FourStateModel:
             out[~pos] = 1.0
         if tp.size == 0:
             return out
-        res = np.zeros_like(tp)
-        step = max(1, _CHUNK // len(w))
+        order = np.argsort(tp, kind="stable")
+        xs = tp[order] * rate
+        res = np.zeros_like(xs)
         log_coef = np.log(w) - special.gammaln(shapes)
-        for i in range(0, tp.size, step):
-            x = tp[i : i + step, None] * rate
-            if which == "pdf":
-                # log of the gamma density, summed in log space (logsumexp) to avoid underflow
-                logterm = log_coef + (shapes - 1.0) * np.log(x) - x
-                res[i : i + step] = np.exp(special.logsumexp(logterm, axis=1)) * rate
-            elif which == "cdf":
-                res[i : i + step] = special.gammainc(shapes, x) @ w
-            else:
-                res[i : i + step] = special.gammaincc(shapes, x) @ w
-        out[pos] = np.clip(res, 0.0, 1.0) if which != "pdf" else res
+        cum = np.concatenate([[0.0], np.cumsum(w)])
+        k = len(w)
+        group = 256
+        for i in range(0, xs.size, group):
+            x = xs[i : i + group]
+            lo = x[0] - 40.0 * math.sqrt(x[0]) - 40.0
+            hi = x[-1] + 40.0 * math.sqrt(x[-1]) + 40.0
+            j0 = min(int(np.searchsorted(shapes, lo)), k - 1)
+            j1 = max(int(np.searchsorted(shapes, hi, side="right")), j0 + 1)
+            step = max(1, _CHUNK // (j1 - j0))
+            for a in range(0, x.size, step):
+                xx = x[a : a + step, None]
+                sh = shapes[j0:j1]
+                if which == "pdf":
+                    # log of the gamma density, summed in log space (logsumexp) to avoid underflow
+                    logterm = log_coef[j0:j1] + (sh - 1.0) * np.log(xx) - xx
+                    val = np.exp(special.logsumexp(logterm, axis=1)) * rate
+                elif which == "cdf":
+                    val = cum[j0] + special.gammainc(sh, xx) @ w[j0:j1]
+                else:
+                    val = (cum[k] - cum[j1]) + special.gammaincc(sh, xx) @ w[j0:j1]
+                res[i + a : i + a + xx.shape[0]] = val
+        back = np.empty_like(res)
+        back[order] = res
+        out[pos] = np.clip(back, 0.0, 1.0) if which != "pdf" else back
         return out
 
     def _double_exp(self, t: np.ndarray, which: str) -> np.ndarray:
