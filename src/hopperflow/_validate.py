@@ -37,3 +37,8 @@ def count(name: str, value, *, minimum: int = 0) -> int:
     if ivalue < minimum:
         raise ParameterError(f"parameter {name!r} must be >= {minimum}, got {ivalue}")
     return ivalue
+
+
+def plain(value):
+    """A numpy scalar as the Python number it holds (for messages: ``3``, not ``np.int64(3)``)."""
+    return value.item() if hasattr(value, "item") and getattr(value, "ndim", 1) == 0 else value

@@ -24,6 +24,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import ParameterError, SchemaError
+from ._validate import plain
 
 __all__ = ["EVENT_COLUMNS", "KINDS", "validate_events", "empty_events", "segment", "summarize_events",
            "flow_rate", "DEFAULT_W_ZERO", "DEFAULT_MIN_PAUSE", "DEFAULT_END_QUIET", "DEFAULT_MIN_FLOW_MASS"]
@@ -118,7 +119,7 @@ def validate_events(events: pd.DataFrame, *, source: str = "events") -> pd.DataF
         bad = ~np.isfinite(vals.to_numpy(float)) | (vals.to_numpy(float) != np.round(vals.to_numpy(float)))
         if bad.any():
             pos = int(np.flatnonzero(bad)[0])
-            raise SchemaError(f"{source}: {_row_label(df, pos)}: column {col!r} must be an integer, got {df[col].iloc[pos]!r}")
+            raise SchemaError(f"{source}: {_row_label(df, pos)}: column {col!r} must be an integer, got {plain(df[col].iloc[pos])!r}")
         df[col] = vals.astype(np.int64)
     if (df["segment"] < 0).any():
         pos = int(np.flatnonzero(df["segment"].to_numpy() < 0)[0])
@@ -128,7 +129,7 @@ def validate_events(events: pd.DataFrame, *, source: str = "events") -> pd.DataF
     if bad.any():
         pos = int(np.flatnonzero(bad)[0])
         raise SchemaError(
-            f"{source}: {_row_label(df, pos)}: unknown kind {df['kind'].iloc[pos]!r} (expected 'flow' or 'pause')"
+            f"{source}: {_row_label(df, pos)}: unknown kind {plain(df['kind'].iloc[pos])!r} (expected 'flow' or 'pause')"
         )
     df["kind"] = kind.to_numpy(dtype=object)
     for col in ("start", "duration", "mass"):
@@ -176,7 +177,7 @@ def validate_events(events: pd.DataFrame, *, source: str = "events") -> pd.DataF
         pos = int(np.flatnonzero(bad)[0])
         raise SchemaError(
             f"{source}: {_row_label(df, pos)}: kind must alternate flow, pause, flow, ... "
-            f"(segment {seg[pos]} should be {want[pos]!r})"
+            f"(segment {seg[pos]} should be {plain(want[pos])!r})"
         )
     cens = df["censored"].to_numpy()
     bad = cens & ~last

@@ -16,6 +16,7 @@ import pandas as pd
 
 from ..errors import DataFileError, SchemaError
 from ._atomic import atomic_path
+from .._validate import plain
 
 __all__ = ["MASS_COLUMNS", "validate_mass", "read_mass", "write_mass"]
 
@@ -54,7 +55,7 @@ def validate_mass(mass: pd.DataFrame, *, source: str = "mass") -> pd.DataFrame:
         if bad.any():
             pos = int(np.flatnonzero(bad)[0])
             what = "an integer" if col in ("flow_id", "frame") else "a finite number"
-            raise SchemaError(f"{source}: row {pos}: column {col!r} must be {what}, got {df[col].iloc[pos]!r}")
+            raise SchemaError(f"{source}: row {pos}: column {col!r} must be {what}, got {plain(df[col].iloc[pos])!r}")
         out[col] = v.astype(np.int64) if col in ("flow_id", "frame") else v
     df = pd.DataFrame(out)
     df = df.sort_values(["flow_id", "frame"], kind="stable").reset_index(drop=True)

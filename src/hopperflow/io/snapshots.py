@@ -31,6 +31,7 @@ import pandas as pd
 
 from ..errors import DataFileError, SchemaError
 from ._atomic import atomic_path
+from .._validate import plain
 
 __all__ = ["SNAPSHOT_COLUMNS", "OUTCOMES", "read_snapshots", "validate_snapshots", "write_snapshots"]
 
@@ -102,7 +103,7 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
         bad = ~np.isfinite(vals) | (vals != np.round(vals))
         if bad.any():
             pos = int(np.flatnonzero(bad)[0])
-            raise SchemaError(f"{source}: {_row(df, pos)}: column {col!r} must be an integer, got {raw.iloc[pos]!r}")
+            raise SchemaError(f"{source}: {_row(df, pos)}: column {col!r} must be an integer, got {plain(raw.iloc[pos])!r}")
         cols[col] = vals.astype(np.int64)
     for col in ("x", "y", "diameter"):
         raw = df[col]
@@ -112,12 +113,12 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
             bad = nan & raw.notna().to_numpy()
             if bad.any():
                 pos = int(np.flatnonzero(bad)[0])
-                raise SchemaError(f"{source}: {_row(df, pos)}: column {col!r} must be a number, got {raw.iloc[pos]!r}")
+                raise SchemaError(f"{source}: {_row(df, pos)}: column {col!r} must be a number, got {plain(raw.iloc[pos])!r}")
         cols[col] = vals
     bad = cols["diameter"] <= 0
     if bad.any():
         pos = int(np.flatnonzero(bad)[0])
-        raise SchemaError(f"{source}: {_row(df, pos)}: column 'diameter' must be > 0, got {cols['diameter'][pos]!r}")
+        raise SchemaError(f"{source}: {_row(df, pos)}: column 'diameter' must be > 0, got {plain(cols['diameter'][pos])!r}")
 
     # outcome as codes: 0 pause, 1 clog, -1 unknown
     if "outcome" in df.columns:
@@ -133,7 +134,7 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
             else:
                 pos = int(np.flatnonzero(codes == k)[0])
                 raise SchemaError(f"{source}: {_row(df, pos)}: column 'outcome' must be 'pause' or 'clog' (or empty "
-                                  f"for unknown), got {raw.iloc[pos]!r}")
+                                  f"for unknown), got {plain(raw.iloc[pos])!r}")
         outcome = np.array(table + [-1], np.int64)[codes]
     else:
         outcome = np.full(n, -1, np.int64)
@@ -145,7 +146,7 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
         if bad.any():
             pos = int(np.flatnonzero(bad)[0])
             raise SchemaError(f"{source}: {_row(df, pos)}: column {dur_col!r} must be a finite number "
-                              f">= 0 s or empty, got {raw.iloc[pos]!r}")
+                              f">= 0 s or empty, got {plain(raw.iloc[pos])!r}")
         pdur = vals
     else:
         pdur = np.full(n, np.nan)

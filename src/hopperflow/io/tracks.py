@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import DataFileError, ParameterError, SchemaError
+from .._validate import plain
 
 __all__ = ["TRACK_COLUMNS", "read_tracks", "iter_tracks", "validate_tracks", "track_format", "check_outlet_in_view"]
 
@@ -556,7 +557,7 @@ def validate_tracks(tracks: pd.DataFrame, meta, *, source: str = "tracks", on_er
             if bad.any():
                 pos = int(np.flatnonzero(bad)[0])
                 raise SchemaError(f"{source}: row {rows[pos]}: column 'flow_id' must be an integer, "
-                                  f"got {df['flow_id'].iloc[pos]!r}")
+                                  f"got {plain(df['flow_id'].iloc[pos])!r}")
         flow = fl.astype(np.int64, copy=False)
     else:
         flow = np.zeros(n, np.int64)

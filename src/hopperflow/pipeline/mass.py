@@ -35,6 +35,7 @@ import pandas as pd
 from ..errors import ParameterError
 from .meta import TrackMetadata
 from .report import PipelineReport
+from .._validate import plain
 
 __all__ = [
     "lens_area",
@@ -467,8 +468,8 @@ class MassAccumulator:
         if err[0]:
             pos = int(err[1])
             code = "duplicate" if err[0] == 1 else "order"
-            what = (f"particle {particle[pos]!r} appears twice in frame {int(frame[pos])}" if code == "duplicate"
-                    else f"frame {int(frame[pos])} of particle {particle[pos]!r} comes after a later frame of it")
+            what = (f"particle {plain(particle[pos])!r} appears twice in frame {int(frame[pos])}" if code == "duplicate"
+                    else f"frame {int(frame[pos])} of particle {plain(particle[pos])!r} comes after a later frame of it")
             raise _TrackOrderError(code, pos, what)
         self.n_rows += n
 
