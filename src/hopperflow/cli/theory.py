@@ -78,7 +78,9 @@ def predict(params, n, x_stop, x_restart, min_pause, end_quiet, as_json):
            "mean_pauses": fp.mean_pauses, "mean_mass": fp.mean_mass, "mean_absorption_time": fp.mean_absorption_time,
            "x_stop": fp.x_stop, "x_restart": fp.x_restart}
     if as_json:
-        echo_json(out)
+        # the statistics belong to threshold events on x, not to the segmentation of sampled series
+        echo_json({**out, "event_definition": "threshold (a flow ends when x reaches x_stop, a pause when x "
+                                              "climbs back to x_restart); see docs/calibration.md"})
     else:
         units = {"tau_f": "s", "tau_p": "s", "m_f": "m_L", "mean_clog_time": "s", "mean_mass": "m_L",
                  "mean_absorption_time": "s", "x_stop": "m_L/s", "x_restart": "m_L/s"}
