@@ -26,7 +26,6 @@ import itertools
 import json
 import logging
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -113,13 +112,10 @@ def point_key(point: dict) -> str:
 
 def read_grid(path) -> SweepGrid:
     """Read and validate a grid TOML file (see the module docstring); raises before any work starts."""
+    from .io._toml import load_toml
+
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise DataFileError(f"{path}: no such file") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise DataFileError(f"{path}: not valid TOML ({exc})") from None
+    data = load_toml(path)
     unknown = sorted(set(data) - {"base", "grid"})
     if unknown:
         raise ParameterError(f"{path}: unknown table(s) {', '.join(unknown)} (allowed: base, grid)")

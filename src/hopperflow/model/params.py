@@ -12,7 +12,6 @@ and x = y = 0 is absorbing (the clog).
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Callable
@@ -20,7 +19,7 @@ from typing import Callable
 import numpy as np
 
 from .._validate import real
-from ..errors import DataFileError, ParameterError
+from ..errors import ParameterError
 
 __all__ = ["LangevinParams", "PSI_FAMILIES"]
 
@@ -243,14 +242,9 @@ class LangevinParams:
     @classmethod
     def from_toml(cls, path) -> "LangevinParams":
         """Read parameters from a TOML file (flat keys, optional ``[psi]`` table)."""
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise DataFileError(f"{path}: no such file") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise DataFileError(f"{path}: not valid TOML ({exc})") from None
-        return cls.from_dict(data, source=str(path))
+        from ..io._toml import load_toml
+
+        return cls.from_dict(load_toml(path), source=str(path))
 
     def to_toml(self, path) -> Path:
         """Write the parameters to a TOML file atomically; returns the path."""
