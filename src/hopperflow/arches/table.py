@@ -9,6 +9,7 @@ from ..io.snapshots import SNAPSHOT_COLUMNS, validate_snapshots
 from .detect import ArchFinder
 from .features import FEATURE_NAMES, arch_features
 from .geometry import Outlet
+from ..io._tables import read_table
 
 __all__ = ["find_arches", "read_arch_table", "write_arch_table", "ARCH_COLUMNS", "FRAME_CHOICES"]
 
@@ -219,28 +220,15 @@ def read_arch_table(path) -> pd.DataFrame:
     import json
     from pathlib import Path
 
-    from ..errors import DataFileError, SchemaError
+    from ..errors import SchemaError
 
     path = Path(path)
-    if not path.is_file():
-        raise DataFileError(f"{path}: no such file")
-    suffix = path.suffix.lower()
-    try:
-        if suffix in (".parquet", ".pq"):
-            df = pd.read_parquet(path)
-        elif suffix == ".csv":
-            df = pd.read_csv(path)
-        else:
-            raise DataFileError(f"{path}: unknown arch-table format {path.suffix!r} (use .parquet or .csv)")
-    except DataFileError:
-        raise
-    except Exception as exc:  # many reader errors for a file that is not a table
-        raise DataFileError(f"{path}: not a readable arch table ({type(exc).__name__}: {exc})".splitlines()[0]) from None
+    df = read_table(path, "arch table")
     missing = [c for c in ("event_id", "status") if c not in df.columns]
     if missing:
         hint = " (this looks like a snapshot table: run `hopperflow arches` on it first)" if "particle" in df.columns else ""
         raise SchemaError(f"{path}: missing column(s) {', '.join(missing)}; not an arch table{hint}")
-    if suffix == ".csv":
+    if path.suffix.lower() == ".csv":
         for c in _LIST_COLUMNS:
             if c in df.columns:
                 df[c] = [json.loads(v) if isinstance(v, str) else [] for v in df[c]]

@@ -5,9 +5,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..errors import DataFileError
 from ..events import validate_events
-from ._atomic import atomic_path
+from ._tables import read_table, write_table
 
 __all__ = ["read_events", "write_events"]
 
@@ -25,20 +24,7 @@ def read_events(path) -> pd.DataFrame:
     pandas.DataFrame
         The validated table (see :func:`hopperflow.validate_events`).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise DataFileError(f"{path}: no such file")
-    try:
-        if path.suffix.lower() in {".parquet", ".pq"}:
-            df = pd.read_parquet(path)
-        elif path.suffix.lower() == ".csv":
-            df = pd.read_csv(path)
-        else:
-            raise DataFileError(f"{path}: unknown event-table format {path.suffix!r} (use .parquet or .csv)")
-    except DataFileError:
-        raise
-    except Exception as exc:  # pyarrow/pandas raise many types for a file that is not a table
-        raise DataFileError(f"{path}: not a readable event table ({type(exc).__name__}: {exc})".splitlines()[0]) from None
+    df = read_table(path, "event table")
     return validate_events(df, source=str(path))
 
 
@@ -50,14 +36,4 @@ def write_events(events: pd.DataFrame, path) -> Path:
     pathlib.Path
         The path written.
     """
-    path = Path(path)
-    df = validate_events(events, source="events")
-    suffix = path.suffix.lower()
-    if suffix not in {".parquet", ".pq", ".csv"}:
-        raise DataFileError(f"{path}: unknown event-table format {path.suffix!r} (use .parquet or .csv)")
-    with atomic_path(path) as tmp:
-        if suffix == ".csv":
-            df.to_csv(tmp, index=False)
-        else:
-            df.to_parquet(tmp, index=False)
-    return path
+    return write_table(validate_events(events, source="events"), path, "event-table")

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import DataFileError, SchemaError
-from ._atomic import atomic_path
+from ..errors import SchemaError
+from ._tables import read_table, write_table
 from .._validate import plain
 
 __all__ = ["MASS_COLUMNS", "validate_mass", "read_mass", "write_mass"]
@@ -71,34 +71,10 @@ def validate_mass(mass: pd.DataFrame, *, source: str = "mass") -> pd.DataFrame:
 
 def read_mass(path) -> pd.DataFrame:
     """Read a mass series table from ``.parquet`` or ``.csv`` and validate it."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataFileError(f"{path}: no such file")
-    suffix = path.suffix.lower()
-    try:
-        if suffix in {".parquet", ".pq"}:
-            df = pd.read_parquet(path)
-        elif suffix == ".csv":
-            df = pd.read_csv(path)
-        else:
-            raise DataFileError(f"{path}: unknown mass-series format {path.suffix!r} (use .parquet or .csv)")
-    except DataFileError:
-        raise
-    except Exception as exc:
-        raise DataFileError(f"{path}: not a readable mass series ({type(exc).__name__}; truncated?)") from None
+    df = read_table(path, "mass series")
     return validate_mass(df, source=str(path))
 
 
 def write_mass(mass: pd.DataFrame, path) -> Path:
     """Validate ``mass`` and write it atomically to ``.parquet`` or ``.csv``; returns the path."""
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in {".parquet", ".pq", ".csv"}:
-        raise DataFileError(f"{path}: unknown mass-series format {path.suffix!r} (use .parquet or .csv)")
-    df = validate_mass(mass)
-    with atomic_path(path) as tmp:
-        if suffix == ".csv":
-            df.to_csv(tmp, index=False)
-        else:
-            df.to_parquet(tmp, index=False)
-    return path
+    return write_table(validate_mass(mass), path, "mass-series")

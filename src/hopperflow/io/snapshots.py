@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import DataFileError, SchemaError
-from ._atomic import atomic_path
+from ._tables import write_table
 from .._validate import plain
 
 __all__ = ["SNAPSHOT_COLUMNS", "OUTCOMES", "read_snapshots", "validate_snapshots", "write_snapshots"]
@@ -282,14 +282,4 @@ def write_snapshots(snapshots: pd.DataFrame, path) -> Path:
     pathlib.Path
         The path written.
     """
-    path = Path(path)
-    df = validate_snapshots(snapshots, source="snapshots")
-    suffix = path.suffix.lower()
-    if suffix not in _PARQUET | {".csv"}:
-        raise DataFileError(f"{path}: unknown snapshot format {path.suffix!r} (use .parquet or .csv)")
-    with atomic_path(path) as tmp:
-        if suffix == ".csv":
-            df.to_csv(tmp, index=False)
-        else:
-            df.to_parquet(tmp, index=False)
-    return path
+    return write_table(validate_snapshots(snapshots, source="snapshots"), path, "snapshot")
