@@ -212,8 +212,12 @@ def _gamma_int(s, n):
 N_P = 16
 # layout of the settings vector S
 (S_FPS, S_NSUB, S_M, S_XB, S_WZERO, S_LMIN, S_LEND, S_KMAX, S_SCHEME, S_CAP, S_FCAP, S_STORE,
- S_TABLO, S_TABHI, S_MMIN) = range(15)
-N_S = 15
+ S_TABLO, S_TABHI, S_MMIN, S_EVMODE, S_XSTOP, S_XRESTART, S_TMINP, S_TEND) = range(20)
+N_S = 20
+#: Event definitions: the segmentation of the sampled mass series (as an experiment), or the
+#: threshold crossings of x of the first-passage theory (:mod:`hopperflow.model.first_passage`).
+EV_FRAMES = 0
+EV_THRESHOLDS = 1
 
 SCHEME_CIR = 0
 SCHEME_EM = 1
@@ -225,78 +229,6 @@ LAM_SWITCH = 40.0
 LAM_REGION = 16.0
 #: In pauses the step keeps the kink of the noise at x = 0 this many standard deviations away.
 KAPPA = 4.0
-
-
-@njit(cache=True, inline="always")
-def psi_value(x, P, table, tlo, thi):
-    code = int(P[P_PSI])
-    if code == 0:
-        return 1.0
-    u = x * P[P_INVX0]
-    if code == 1:
-        return math.exp(P[P_A] * (u - 1.0))
-    if code == 2:
-        d = u - 1.0
-        return 1.0 + P[P_A] * d * d
-    # tabulated callable: linear interpolation on a uniform grid in u, clamped at the ends
-    n = table.shape[0]
-    pos = (u - tlo) / (thi - tlo) * (n - 1)
-    if pos <= 0.0:
-        return table[0]
-    if pos >= n - 1:
-        return table[n - 1]
-    i = int(pos)
-    w = pos - i
-    return table[i] * (1.0 - w) + table[i + 1] * w
-
-
-@njit(cache=True, inline="always")
-def drift_factor(x, P, table, tlo, thi):
-    """h(x) with f(x) = x h(x) = -x^2 (x - x0) Psi(x) / (tau0 x0^2); 1/s."""
-    return -x * (x - P[P_X0]) * psi_value(x, P, table, tlo, thi) * P[P_CF]
-
-
-@njit(cache=True, inline="always")
-def _lamperti_drift(z, shift, b, P, table, tlo, thi):
-    # z = sqrt(2 w / b), w = x + shift; dz = mu(z) dt + dW with mu = (f(x) - b/2) / sigma(x)
-    x = 0.5 * b * z * z - shift
-    return (x * drift_factor(x, P, table, tlo, thi) - 0.5 * b) / (b * z)  # sigma = sqrt(2 b w) = b z
-
-
-@njit(cache=True, inline="always")
-def _heun_step(x, shift, hs, b, P, table, tlo, thi, s, cache):
-    """Step far from x = 0 in the Lamperti variable z = sqrt(2 (x + shift) / b), where the noise
-    is additive: the explicit weak order-2 (stochastic Heun) scheme for additive noise.
-    Returns NaN if the predictor leaves z > 0 (the caller then falls back)."""
-    z = math.sqrt((x + shift) * P[P_TWOB])
-    dw = math.sqrt(hs) * rng_normal(s, cache)
-    mu = _lamperti_drift(z, shift, b, P, table, tlo, thi)
-    zp = z + mu * hs + dw
-    if zp <= 0.0:
-        return math.nan
-    zn = z + 0.5 * (mu + _lamperti_drift(zp, shift, b, P, table, tlo, thi)) * hs + dw
-    if zn <= 0.0:
-        return math.nan
-    return 0.5 * b * zn * zn - shift
-
-
-@njit(cache=True, inline="always")
-def _heun_additive(x, hs, P, table, tlo, thi, s, cache):
-    """Stochastic Heun step (weak order 2) for y = 1, x < 0, where the noise is additive."""
-    dw = math.sqrt(2.0 * P[P_EPS] * hs) * rng_normal(s, cache)
-    f = x * drift_factor(x, P, table, tlo, thi)
-    xp = x + f * hs + dw
-    return x + 0.5 * (f + xp * drift_factor(xp, P, table, tlo, thi)) * hs + dw
-
-
-@njit(cache=True, inline="always")
-def rate(x, y, P):
-    """Switching rate out of the current mode y at flow rate x; 1/s."""
-    if x <= 0.0:
-        return 0.0
-    if y == 0:
-        return P[P_R0U] * x
-    return P[P_R10] + P[P_R1U] * x
 
 
 @njit(cache=True)
@@ -323,16 +255,6 @@ def _cir_step(x, shift, hs, k, b, s, cache):
     if n == 0:
         return -shift
     return 2.0 * c * _gamma_int(s, n) - shift
-
-
-@njit(cache=True, inline="always")
-def _em_step(x, y, hs, P, table, tlo, thi, s, cache):
-    f = x * drift_factor(x, P, table, tlo, thi)
-    g = P[P_B] * x if x > 0.0 else 0.0
-    v = g + P[P_EPS] * y
-    if v < 0.0:
-        v = 0.0
-    return x + f * hs + math.sqrt(2.0 * v * hs) * rng_normal(s, cache)
 
 
 # --------------------------------------------------------------------------------------------
@@ -470,6 +392,57 @@ segment_many_parallel = njit(cache=True, parallel=True)(segment_many.py_func)
 # --------------------------------------------------------------------------------------------
 # trajectories
 # --------------------------------------------------------------------------------------------
+# The step loop reads every model constant from a local, never from P: numba gives LLVM no type
+# aliasing information, so each store into the generator state could alias P and forced P to be
+# re-read after every random draw (with the other per-step overheads, 2.7x slower than the bare
+# Euler-Maruyama loop).  The Lamperti variable z and the switching rate at the current x are
+# carried from step to step instead of being recomputed.
+
+@njit(cache=True, inline="always")
+def _psi(x, code, a, invx0, table, tlo, thi):
+    if code == 0:
+        return 1.0
+    u = x * invx0
+    if code == 1:
+        return math.exp(a * (u - 1.0))
+    if code == 2:
+        d = u - 1.0
+        return 1.0 + a * d * d
+    n = table.shape[0]
+    pos = (u - tlo) / (thi - tlo) * (n - 1)
+    if pos <= 0.0:
+        return table[0]
+    if pos >= n - 1:
+        return table[n - 1]
+    i = int(pos)
+    w = pos - i
+    return table[i] * (1.0 - w) + table[i + 1] * w
+
+
+@njit(cache=True, inline="always")
+def _h(x, x0, cf, code, a, invx0, table, tlo, thi):
+    # f(x) = x h(x)
+    return -x * (x - x0) * _psi(x, code, a, invx0, table, tlo, thi) * cf
+
+
+@njit(cache=True, inline="always")
+def _mu_z(z, shift, b_half, invb, x0, cf, code, a, invx0, table, tlo, thi):
+    # drift of z = sqrt(2 (x + shift) / b): mu = (f(x) - b/2) / (b z) = h(x) (z/2 - shift/(b z)) - 1/(2 z)
+    # (one reciprocal, computed beside the polynomial rather than after it)
+    r = 1.0 / z
+    x = b_half * z * z - shift
+    return _h(x, x0, cf, code, a, invx0, table, tlo, thi) * (0.5 * z - shift * invb * r) - 0.5 * r
+
+
+@njit(cache=True, inline="always")
+def _rate(x, y, r0u, r1u, r10):
+    if x <= 0.0:
+        return 0.0
+    if y == 0:
+        return r0u * x
+    return r10 + r1u * x
+
+
 @njit(cache=True)
 def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_mass, f_x, f_y, diag):
     """Simulate flow ``gid``; fill its segment rows and (if stored) its frames.
@@ -480,32 +453,55 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
     cache = np.zeros(2)
     g = np.zeros(N_G)
 
+    # model constants
+    x0 = P[P_X0]
+    cf = P[P_CF]
+    b = P[P_B]
+    b_half = 0.5 * b
+    invb = 1.0 / b
+    twob = P[P_TWOB]
+    eps = P[P_EPS]
+    e_shift = P[P_E]
+    r0u = P[P_R0U]
+    r1u = P[P_R1U]
+    r10 = P[P_R10]
+    code = int(P[P_PSI])
+    pa = P[P_A]
+    invx0 = P[P_INVX0]
+    tlo = S[S_TABLO]
+    thi = S[S_TABHI]
+    inv_sig0 = 1.0 / math.sqrt(2.0 * eps) if eps > 0.0 else 1e300
+    z0 = math.sqrt(2.0 * e_shift / b)
+    # settings
     fps = S[S_FPS]
+    fdt = 1.0 / fps
     m_big = int(S[S_M])  # a big step is m_big fine sub-steps
     n_sub = int(S[S_NSUB])  # fine sub-steps per frame
     h1 = 1.0 / (fps * n_sub)
+    h_big = m_big * h1
+    sq_big = math.sqrt(h_big)
     xb = S[S_XB]
     w_zero = S[S_WZERO]
     l_min = int(S[S_LMIN])
     l_end = int(S[S_LEND])
     m_min = S[S_MMIN]
     k_max = int(S[S_KMAX])
-    scheme = int(S[S_SCHEME])
+    em = int(S[S_SCHEME]) == SCHEME_EM
     store = S[S_STORE] != 0.0
     fcap = f_mass.shape[0]
-    tlo = S[S_TABLO]
-    thi = S[S_TABHI]
-    b = P[P_B]
-    e_shift = P[P_E]
-    eps = P[P_EPS]
-    inv_sig0 = 1.0 / math.sqrt(2.0 * eps) if eps > 0.0 else 1e300
-    z0 = math.sqrt(2.0 * e_shift / b)
+    thr = int(S[S_EVMODE]) == EV_THRESHOLDS
+    xs = S[S_XSTOP]
+    xr = S[S_XRESTART]
+    t_minp = S[S_TMINP]
+    t_end = S[S_TEND]
+    d_stop0 = b * max(xs, 0.0)  # diffusion coefficient at the thresholds (without eps y)
+    d_rest0 = b * max(xr, 0.0)
 
     if start.shape[0] == 0:
-        x = P[P_X0]
+        x = x0
         # y from the flow-state balance at x = x0: P(y = 1) = gamma_0 / (gamma_0 + gamma_1)
-        g0 = rate(x, 0, P)
-        g1 = rate(x, 1, P)
+        g0 = _rate(x, 0, r0u, r1u, r10)
+        g1 = _rate(x, 1, r0u, r1u, r10)
         y = 0
         if g0 > 0.0 and rng_uniform(s) * (g0 + g1) <= g0:
             y = 1
@@ -525,52 +521,74 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
     diag[5] = y
     clock = rng_exponential(s)
     hazard = 0.0
+    rc = _rate(x, y, r0u, r1u, r10)
+    z = 0.0
+    zok = False  # z is the Lamperti variable of (x, y)
     mass = 0.0
     absorbed = False
     steps = 0
     frame = 0
     n_after = 0  # frames pushed after the clog
+    # threshold events: phase (0 flow, 1 zero-flow run), run start (time, mass), flow segment
+    # start (time, mass) and the mass of short interruptions inside the current flow segment
+    ph = 0
+    ta = 0.0
+    ma = 0.0
+    fs = 0.0
+    mfs = 0.0
+    mex = 0.0
     if store and fcap > 0:
         f_mass[0] = 0.0
         f_x[0] = x
         f_y[0] = y
-    over = seg_push(g, mass, fps, w_zero, l_min, l_end, m_min, o_start, o_len, o_mass)
+    over = False
+    if not thr:
+        over = seg_push(g, mass, fps, w_zero, l_min, l_end, m_min, o_start, o_len, o_mass)
     while not over:
         if frame >= k_max and not absorbed:
             break
         if not absorbed:
             pos = 0
             while pos < n_sub:
-                if scheme == SCHEME_EM:
-                    u = m_big if pos + m_big <= n_sub else n_sub - pos
-                    hs = u * h1
-                    xn = _em_step(x, y, hs, P, table, tlo, thi, s, cache)
-                elif y == 0:
-                    u = m_big if pos + m_big <= n_sub else n_sub - pos
-                    hs = u * h1
+                u = m_big if pos + m_big <= n_sub else n_sub - pos
+                hs = h_big if u == m_big else u * h1
+                shift = e_shift if y == 1 else 0.0
+                if em:
+                    f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
+                    v = (b * x if x > 0.0 else 0.0) + eps * y
+                    xn = x + f * hs + math.sqrt(2.0 * v * hs) * rng_normal(s, cache)
+                    zok = False
+                elif y == 0 or x + e_shift >= xb:
                     xn = math.nan
-                    if x >= xb:
-                        xn = _heun_step(x, 0.0, hs, b, P, table, tlo, thi, s, cache)
+                    if x + shift >= xb:
+                        # far from x = 0: stochastic Heun in z (additive noise, weak order 2)
+                        if not zok:
+                            z = math.sqrt((x + shift) * twob)
+                        dw = (sq_big if u == m_big else math.sqrt(hs)) * rng_normal(s, cache)
+                        mu = _mu_z(z, shift, b_half, invb, x0, cf, code, pa, invx0, table, tlo, thi)
+                        zp = z + mu * hs + dw
+                        if zp > 0.0:
+                            zn = z + 0.5 * (mu + _mu_z(zp, shift, b_half, invb, x0, cf, code, pa, invx0, table,
+                                                       tlo, thi)) * hs + dw
+                            if zn > 0.0:
+                                z = zn
+                                zok = True
+                                xn = b_half * zn * zn - shift
                     if math.isnan(xn):
-                        k = drift_factor(x, P, table, tlo, thi)
-                        xn = _cir_step(x, 0.0, hs, k, b, s, cache)
-                elif x + e_shift >= xb:
-                    u = m_big if pos + m_big <= n_sub else n_sub - pos
-                    hs = u * h1
-                    xn = _heun_step(x, e_shift, hs, b, P, table, tlo, thi, s, cache)
-                    if math.isnan(xn):
-                        k = drift_factor(x, P, table, tlo, thi)
-                        xn = _cir_step(x, e_shift, hs, k, b, s, cache)
+                        k = _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
+                        xn = _cir_step(x, shift, hs, k, b, s, cache)
+                        zok = False
                 else:
                     # y = 1 near x = 0 (a pause): the noise sqrt(2 (b x+ + eps)) has a kink at
                     # x = 0.  Away from it the step grows with the distance d to the kink
                     # (in units of sqrt(time) of the local noise) so that the kink is KAPPA
                     # standard deviations away: additive-noise Heun for x < 0, Lamperti Heun
                     # for x > 0; next to it Euler-Maruyama on the fine step h1.
+                    zok = False
                     if x <= 0.0:
                         d = -x * inv_sig0
                     else:
-                        d = math.sqrt((x + e_shift) * P[P_TWOB]) - z0
+                        d = math.sqrt((x + e_shift) * twob) - z0
                     q = d / KAPPA
                     qq = q * q / h1
                     u = m_big if qq >= m_big else int(qq)
@@ -578,48 +596,121 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                         u = n_sub - pos
                     if u <= 1:
                         u = 1
-                        hs = h1
-                        xn = _em_step(x, y, hs, P, table, tlo, thi, s, cache)
-                    elif x <= 0.0:
-                        hs = u * h1
-                        xn = _heun_additive(x, hs, P, table, tlo, thi, s, cache)
-                    else:
-                        hs = u * h1
-                        xn = _heun_step(x, e_shift, hs, b, P, table, tlo, thi, s, cache)
+                    hs = u * h1
+                    xn = math.nan
+                    if u > 1 and x <= 0.0:
+                        dw = math.sqrt(2.0 * eps * hs) * rng_normal(s, cache)
+                        f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
+                        xp = x + f * hs + dw
+                        xn = x + 0.5 * (f + xp * _h(xp, x0, cf, code, pa, invx0, table, tlo, thi)) * hs + dw
+                    elif u > 1:
+                        zs = math.sqrt((x + e_shift) * twob)
+                        dw = math.sqrt(hs) * rng_normal(s, cache)
+                        mu = _mu_z(zs, e_shift, b_half, invb, x0, cf, code, pa, invx0, table, tlo, thi)
+                        zp = zs + mu * hs + dw
+                        if zp > 0.0:
+                            zn = zs + 0.5 * (mu + _mu_z(zp, e_shift, b_half, invb, x0, cf, code, pa, invx0, table,
+                                                        tlo, thi)) * hs + dw
+                            if zn > 0.0:
+                                xn = b_half * zn * zn - e_shift
                         if math.isnan(xn):
                             u = 1
                             hs = h1
-                            xn = _em_step(x, y, hs, P, table, tlo, thi, s, cache)
+                    if math.isnan(xn):
+                        f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
+                        v = (b * x if x > 0.0 else 0.0) + eps
+                        xn = x + f * hs + math.sqrt(2.0 * v * hs) * rng_normal(s, cache)
+                t0 = frame * fdt + pos * h1
                 steps += 1
                 pos += u
+                m_prev = mass
                 mass += 0.5 * (x + xn) * hs
                 # integrated hazard of the current mode over the step (trapezoid) against the
                 # Exp(1) clock; after a switch the rest of the step runs in the other mode, so
                 # several switches per step are possible when rate * dt is not small
-                rem = 1.0
-                while True:
-                    hz = 0.5 * (rate(x, y, P) + rate(xn, y, P)) * hs * rem
-                    if hazard + hz < clock:
-                        hazard += hz
-                        break
-                    rem *= 1.0 - (clock - hazard) / hz
-                    y = 1 - y
-                    hazard = 0.0
-                    clock = rng_exponential(s)
-                    if rem <= 0.0:
-                        break
+                rn = _rate(xn, y, r0u, r1u, r10)
+                hz = 0.5 * (rc + rn) * hs
+                if hazard + hz < clock:
+                    hazard += hz
+                else:
+                    rem = 1.0
+                    while True:
+                        rem *= 1.0 - (clock - hazard) / hz
+                        y = 1 - y
+                        zok = False
+                        hazard = 0.0
+                        clock = rng_exponential(s)
+                        if rem <= 0.0:
+                            break
+                        hz = 0.5 * (_rate(x, y, r0u, r1u, r10) + _rate(xn, y, r0u, r1u, r10)) * hs * rem
+                        if hazard + hz < clock:
+                            hazard += hz
+                            break
+                    rn = _rate(xn, y, r0u, r1u, r10)
+                x_prev = x
                 x = xn
+                rc = rn
                 if y == 0 and x <= 0.0:
                     # the clog x = y = 0: absorbing (no noise, no switching, no return)
                     mass -= 0.5 * x * hs  # the continuous path stops at x = 0
                     x = 0.0
                     absorbed = True
+                if thr:
+                    # threshold events (first-passage definitions): crossings of x_stop down and
+                    # of x_restart up, located by linear interpolation within the step, and
+                    # crossings between two steps on the same side caught by the Brownian-bridge
+                    # probability exp(-(a - x)(a - x') / (D h)), which removes the O(sqrt(dt))
+                    # bias of monitoring a diffusion at discrete times
+                    t1 = t0 + hs
+                    if ph == 0:
+                        frac = -1.0
+                        if x <= xs:
+                            frac = (x_prev - xs) / (x_prev - x) if x_prev > xs else 0.0
+                        else:
+                            dd = (x_prev - xs) * (x - xs)
+                            dx = d_stop0 + eps * y
+                            if dx > 0.0 and dd < 30.0 * dx * hs and rng_uniform(s) < math.exp(-dd / (dx * hs)):
+                                frac = 0.5
+                        if frac >= 0.0:
+                            ph = 1
+                            ta = t0 + frac * hs
+                            ma = m_prev + frac * (mass - m_prev)
+                    if ph == 1 and not absorbed:
+                        frac = -1.0
+                        if x >= xr:
+                            frac = (xr - x_prev) / (x - x_prev) if x_prev < xr else 0.0
+                        else:
+                            dd = (xr - x_prev) * (xr - x)
+                            dr = d_rest0 + eps * y
+                            if dd < 30.0 * dr * hs and rng_uniform(s) < math.exp(-dd / (dr * hs)):
+                                frac = 0.5
+                        tc = t0 + frac * hs
+                        if frac >= 0.0 and tc - ta < t_end:
+                            mc = m_prev + frac * (mass - m_prev)
+                            if tc - ta < t_minp:
+                                mex += mc - ma  # a short interruption: part of the flow segment
+                            else:
+                                _emit(g, fs * fps, (ta - fs) * fps, ma - mfs - mex, o_start, o_len, o_mass)
+                                _emit(g, ta * fps, (tc - ta) * fps, mc - ma, o_start, o_len, o_mass)
+                                fs = tc
+                                mfs = mc
+                                mex = 0.0
+                            ph = 0
+                    if ph == 1 and (absorbed or t1 - ta >= t_end):
+                        # the run never restarts (the clog) or lasted end_quiet: the flow is over
+                        _emit(g, fs * fps, (ta - fs) * fps, ma - mfs - mex, o_start, o_len, o_mass)
+                        g[G_OVER] = 1.0
+                        over = True
+                        break
+                if absorbed:
                     break
         frame += 1
         if store and frame < fcap:
             f_mass[frame] = mass
             f_x[frame] = x
             f_y[frame] = y
+        if thr:
+            continue
         over = seg_push(g, mass, fps, w_zero, l_min, l_end, m_min, o_start, o_len, o_mass)
         if absorbed and not store and not over:
             # M is constant from the clog on: once five constant frames are in the window, W = 0
@@ -628,13 +719,26 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
             n_after += 1
             if n_after >= 6 and g[G_INZERO] != 0.0 and g[G_TENT] == 0.0:
                 a = int(g[G_A])
-                fs = int(g[G_FS])
-                _emit(g, fs, a - fs, g[G_MA] - g[G_MFS], o_start, o_len, o_mass)
+                fsf = int(g[G_FS])
+                _emit(g, fsf, a - fsf, g[G_MA] - g[G_MFS], o_start, o_len, o_mass)
                 g[G_OVER] = 1.0
                 over = True
                 frame = a + l_end + 1
     if not over:
-        seg_finish(g, l_min, o_start, o_len, o_mass)
+        if thr:
+            # cut by t_max: the last segment is censored (a run shorter than min_pause so far
+            # counts as flow, as in seg_finish)
+            te = frame * fdt
+            if ph == 1 and te - ta >= t_minp:
+                _emit(g, fs * fps, (ta - fs) * fps, ma - mfs - mex, o_start, o_len, o_mass)
+                _emit(g, ta * fps, (te - ta) * fps, mass - ma, o_start, o_len, o_mass)
+            elif ph == 1:
+                _emit(g, fs * fps, (te - fs) * fps, ma - mfs - mex, o_start, o_len, o_mass)
+            else:
+                _emit(g, fs * fps, (te - fs) * fps, mass - mfs - mex, o_start, o_len, o_mass)
+            g[G_CENS] = 1.0
+        else:
+            seg_finish(g, l_min, o_start, o_len, o_mass)
     diag[0] = int(g[G_NSEG])
     diag[1] = 1 if g[G_CENS] != 0.0 else 0
     diag[2] = steps

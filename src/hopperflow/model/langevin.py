@@ -189,6 +189,7 @@ def _settings_vector(params, *, fps, dt, pause_substeps, t_max, scheme, seg, sto
     S[K.S_STORE] = 1.0 if store else 0.0
     S[K.S_TABLO] = _TAB_LO
     S[K.S_TABHI] = _TAB_HI
+    S[K.S_EVMODE] = K.EV_FRAMES
     return S, h0
 
 
@@ -249,8 +250,8 @@ def _keys(seed) -> tuple[np.uint64, np.uint64]:
 
 
 def _run(gid0, n, keys, P, S, table, start, *, cap, fcap, parallel):
-    o_start = np.zeros((n, cap), np.int64)
-    o_len = np.zeros((n, cap), np.int64)
+    o_start = np.zeros((n, cap))
+    o_len = np.zeros((n, cap))
     o_mass = np.zeros((n, cap))
     f_mass = np.zeros((n, fcap))
     f_x = np.zeros((n, fcap), np.float32)
