@@ -35,6 +35,18 @@ def test_simulate_writes_events_and_series(tmp_path, capsys):
         pd.testing.assert_frame_equal(sf.segment(), ref)
 
 
+def test_simulate_threshold_events(tmp_path, capsys):
+    p = _params(tmp_path)
+    out = tmp_path / "ev.parquet"
+    rc = main(["simulate", "--params", str(p), "--flows", "30", "--seed", "4", "--events", "thresholds",
+               "--x-restart", "10", "--out", str(out), "--no-progress", "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["events"] == "thresholds" and summary["x_stop"] == 0.0 and summary["x_restart"] == 10.0
+    ref = simulate(demo_params(), 30, seed=4, events="thresholds", x_restart=10.0).events
+    pd.testing.assert_frame_equal(read_events(out), ref)
+
+
 def test_simulate_table_output_and_progress(tmp_path, capsys):
     rc = main(["simulate", "--params", str(_params(tmp_path)), "--flows", "5", "--out",
                str(tmp_path / "ev.csv"), "--progress", "--start", "qsd"])
@@ -55,6 +67,9 @@ def test_simulate_bad_input_exits_2_with_one_line(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text("x0 = -1\ntau0 = 1\ndelta = 1\neps = 0\nr0 = 1\nr1 = 1\n")
     cases.append(["--params", str(bad), "--out", str(tmp_path / "ev.parquet")])
+    cases.append(["--params", str(p), "--x-restart", "5", "--out", str(tmp_path / "ev.parquet")])
+    cases.append(["--params", str(p), "--events", "thresholds", "--x-stop", "9", "--x-restart", "5",
+                  "--out", str(tmp_path / "ev.parquet")])
     for args in cases:
         capsys.readouterr()
         assert main(["simulate", "--no-progress", *args]) == 2, args

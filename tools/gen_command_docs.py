@@ -32,13 +32,18 @@ EXAMPLES = {
 
 def help_text(cli, name: str) -> str:
     cmd = cli.commands[name]
-    with click.Context(cmd, info_name=name, terminal_width=80, max_content_width=80,
-                       parent=click.Context(cli, info_name="hopperflow", terminal_width=80)) as ctx:
+    # the group's context settings (-h): click caches each command's help option on first use,
+    # so a context without them would make the page depend on what ran before
+    names = cli.context_settings.get("help_option_names", ["--help"])
+    with click.Context(cmd, info_name=name, terminal_width=80, max_content_width=80, help_option_names=names,
+                       parent=click.Context(cli, info_name="hopperflow", terminal_width=80,
+                                            help_option_names=names)) as ctx:
         text = cmd.get_help(ctx)
     if isinstance(cmd, click.Group):
         for sub in sorted(cmd.commands):
             sc = cmd.commands[sub]
-            with click.Context(sc, info_name=sub, parent=ctx, terminal_width=80, max_content_width=80) as sctx:
+            with click.Context(sc, info_name=sub, parent=ctx, terminal_width=80, max_content_width=80,
+                               help_option_names=names) as sctx:
                 text += f"\n\n$ hopperflow {name} {sub} --help\n" + sc.get_help(sctx)
     return text
 

@@ -431,7 +431,12 @@ def _mu_z(z, shift, b_half, invb, x0, cf, code, a, invx0, table, tlo, thi):
     # (one reciprocal, computed beside the polynomial rather than after it)
     r = 1.0 / z
     x = b_half * z * z - shift
-    return _h(x, x0, cf, code, a, invx0, table, tlo, thi) * (0.5 * z - shift * invb * r) - 0.5 * r
+    if code == 0:
+        # Psi = 1: h = x (cf x0 - cf x), one multiply shorter on the step's dependency chain
+        h = x * (cf * x0 - cf * x)
+    else:
+        h = _h(x, x0, cf, code, a, invx0, table, tlo, thi)
+    return h * (0.5 * z - shift * invb * r) - 0.5 * r
 
 
 @njit(cache=True, inline="always")
@@ -443,7 +448,7 @@ def _rate(x, y, r0u, r1u, r10):
     return r10 + r1u * x
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath={"contract"}, error_model="numpy")
 def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_mass, f_x, f_y, diag):
     """Simulate flow ``gid``; fill its segment rows and (if stored) its frames.
 

@@ -43,6 +43,7 @@ _FRAME_CAP = 130 * 40
 _TAB_LO, _TAB_HI, _TAB_N = -2.0, 6.0, 8001
 
 SCHEMES = ("cir", "em")
+EVENT_MODES = ("segments", "thresholds")
 
 
 def demo_params() -> LangevinParams:
@@ -62,7 +63,8 @@ def demo_params() -> LangevinParams:
     return LangevinParams.from_delta_tilde(x0=90.0, tau0=0.016, delta_tilde=0.075, eps=300.0, r0=15.0, r1=15.0)
 
 
-def default_step(params: LangevinParams, *, fps: float = 130.0, scheme: str = "cir") -> tuple[float, int]:
+def default_step(params: LangevinParams, *, fps: float = 130.0, scheme: str = "cir",
+                 events: str = "segments") -> tuple[float, int]:
     """The step the simulator chooses when ``dt`` is not given, and the pause refinement.
 
     Parameters
@@ -73,12 +75,16 @@ def default_step(params: LangevinParams, *, fps: float = 130.0, scheme: str = "c
         Frame rate, 1/s.
     scheme : {'cir', 'em'}
         The scheme.
+    events : {'segments', 'thresholds'}
+        The event definitions (see :func:`simulate`): threshold crossings of x are more sensitive
+        to the step than the segmentation of the five-frame smoothed mass, so they get a step
+        four times smaller.
 
     Returns
     -------
     dt : float
-        The (large) step, s: tau0 / 16 for the default scheme (tau0 / 160 for EM), at most one
-        frame.
+        The (large) step, s: tau0 / 16 for the default scheme (tau0 / 160 for EM), tau0 / 64
+        with ``events='thresholds'``, at most one frame.
     pause_substeps : int
         Fine sub-steps per large step for pauses (y = 1 near x = 0): 4, so the finest step,
         used next to the kink of the noise at x = 0, is tau0 / 64.
@@ -97,10 +103,13 @@ def default_step(params: LangevinParams, *, fps: float = 130.0, scheme: str = "c
     (0.00125, 4)
     """
     frame = 1.0 / fps
+    if events not in EVENT_MODES:
+        raise ParameterError(f"parameter 'events' must be one of {', '.join(EVENT_MODES)}, got {events!r}")
+    refine = 4.0 if events == "thresholds" else 1.0
     if scheme == "cir":
-        return min(params.tau0 / 16.0, frame), 4
+        return min(params.tau0 / (16.0 * refine), frame), 4
     if scheme == "em":
-        return min(params.tau0 / 160.0, frame), 1
+        return min(params.tau0 / (160.0 * refine), frame), 1
     raise ParameterError(f"parameter 'scheme' must be one of {', '.join(SCHEMES)}, got {scheme!r}")
 
 
@@ -121,7 +130,8 @@ class LangevinResult:
         Trajectory-steps taken (all trajectories together).
     settings : dict
         seed, dt (s), pause_substeps, fps (1/s), t_max (s), scheme, w_zero (m_L/s),
-        min_pause (s), end_quiet (s), first_flow, series_path.
+        min_pause (s), end_quiet (s), min_flow_mass (m_L), events, start, first_flow, series_path,
+        and with events="thresholds" x_stop and x_restart (m_L/s).
     params : LangevinParams
         The model.
     """
@@ -264,11 +274,12 @@ def _run(gid0, n, keys, P, S, table, start, *, cap, fcap, parallel):
 
 def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = None, fps: float = 130.0,
              t_max: float = 600.0, scheme: str = "cir", pause_substeps: int | None = None,
-             w_zero: float = DEFAULT_W_ZERO, min_pause: float = DEFAULT_MIN_PAUSE,
-             end_quiet: float = DEFAULT_END_QUIET, min_flow_mass: float = DEFAULT_MIN_FLOW_MASS,
+             w_zero: float = DEFAULT_W_ZERO, min_pause: float | None = None,
+             end_quiet: float | None = None, min_flow_mass: float = DEFAULT_MIN_FLOW_MASS,
              series_path=None, first_flow: int = 0,
              chunk_size: int | None = None, n_threads: int | None = None, progress: bool = False,
-             start: str = "x0") -> LangevinResult:
+             start: str = "x0", events: str = "segments", x_stop: float | None = None,
+             x_restart: float | None = None) -> LangevinResult:
     """Simulate an ensemble of flows of the Langevin model and segment them into events.
 
     Each flow starts in steady flow, x = x0, with y = 1 with probability
@@ -298,8 +309,11 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
     pause_substeps : int, optional
         Euler-Maruyama sub-steps per step in pauses (CIR scheme only).
     w_zero, min_pause, end_quiet, min_flow_mass : float
-        Segmentation: zero-flow threshold (m_L/s), shortest pause (s), quiet time that ends a
-        flow (s), mass a restart must pass (m_L); see :func:`hopperflow.events.segment`.
+        Segmentation: zero-flow threshold (m_L/s), shortest pause (s, default 0.1), quiet time
+        that ends a flow (s, default 5), mass a restart must pass (m_L); see
+        :func:`hopperflow.events.segment`.  With ``events='thresholds'`` only ``min_pause``
+        (default 0) and ``end_quiet`` (default infinite) apply, with the meaning of
+        :func:`hopperflow.model.first_passage.first_passage`.
     series_path : str or os.PathLike, optional
         Also write the sampled series x(t), y(t), M(t) of every flow to this HDF5 file
         (:mod:`hopperflow.io.series`), streamed chunk by chunk.
@@ -315,6 +329,17 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
         Initial state: x = x0 with y from the flow-state balance (default), or (x, y) drawn from
         the quasi-stationary distribution of :func:`hopperflow.model.fokker_planck.quasi_stationary`
         restricted to x >= x0 / 2 (steady flow, not a pause).
+    events : {'segments', 'thresholds'}
+        How the event table is made.  'segments' (default): the sampled mass series is segmented
+        as an experiment's (:func:`hopperflow.events.segment`).  'thresholds': the definitions of
+        the first-passage theory (:func:`hopperflow.model.first_passage.first_passage`), applied
+        to the continuous path: a flow ends when x falls to ``x_stop``, a zero-flow interval ends
+        as a pause when x climbs to ``x_restart`` (crossings located within the step, with the
+        Brownian-bridge correction for crossings between steps), or as the clog at x = y = 0.
+        Both predict the same statistics within Monte Carlo error (tested).
+    x_stop, x_restart : float, optional
+        Thresholds for ``events='thresholds'``, m_L/s (defaults 0 and 0.1 x0, as in
+        :func:`hopperflow.model.first_passage.default_thresholds`).
 
     Returns
     -------
@@ -335,12 +360,30 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
     t_max = real("t_max", t_max, positive=True)
     if scheme not in SCHEMES:
         raise ParameterError(f"parameter 'scheme' must be one of {', '.join(SCHEMES)}, got {scheme!r}")
-    dt_default, m_default = default_step(params, fps=fps, scheme=scheme)
+    if events not in EVENT_MODES:
+        raise ParameterError(f"parameter 'events' must be one of {', '.join(EVENT_MODES)}, got {events!r}")
+    dt_default, m_default = default_step(params, fps=fps, scheme=scheme, events=events)
     dt = dt_default if dt is None else real("dt", dt, positive=True)
     if dt > 1.0 / fps:
         dt = 1.0 / fps
     pause_substeps = m_default if pause_substeps is None else count("pause_substeps", pause_substeps, minimum=1)
-    seg = _segment_settings(fps, w_zero, min_pause, end_quiet, min_flow_mass)
+    thr = None
+    if events == "thresholds":
+        from .first_passage import default_thresholds
+
+        xs, xr = default_thresholds(params, x_stop, x_restart)
+        t_minp = 0.0 if min_pause is None else real("min_pause", min_pause, nonnegative=True)
+        t_end = (math.inf if end_quiet is None or end_quiet == math.inf
+                 else real("end_quiet", end_quiet, positive=True))
+        if not t_end > t_minp:
+            raise ParameterError(f"parameter 'end_quiet' ({t_end!r} s) must exceed 'min_pause' ({t_minp!r} s)")
+        thr = (xs, xr, t_minp, t_end)
+        seg = _segment_settings(fps, w_zero, DEFAULT_MIN_PAUSE, DEFAULT_END_QUIET, min_flow_mass)
+    else:
+        if x_stop is not None or x_restart is not None:
+            raise ParameterError("parameters 'x_stop' and 'x_restart' apply only with events='thresholds'")
+        seg = _segment_settings(fps, w_zero, DEFAULT_MIN_PAUSE if min_pause is None else min_pause,
+                                DEFAULT_END_QUIET if end_quiet is None else end_quiet, min_flow_mass)
     keys = _keys(seed)
     P, table = _param_vector(params)
     start_table = _start_table(params, start)
@@ -353,9 +396,14 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
                              scheme=scheme, seg=seg, store=store, cap=_SEG_CAP, fcap=fcap)
     settings = dict(seed=seed if not isinstance(seed, np.random.SeedSequence) else seed.entropy,
                     dt=h0, pause_substeps=int(S[K.S_M]), fps=fps, t_max=t_max, scheme=scheme,
-                    w_zero=seg["w_zero_value"], min_pause=seg["min_pause"], end_quiet=seg["end_quiet"],
-                    min_flow_mass=seg["min_flow_mass"], start=start,
+                    events=events, w_zero=seg["w_zero_value"], min_pause=seg["min_pause"],
+                    end_quiet=seg["end_quiet"], min_flow_mass=seg["min_flow_mass"], start=start,
                     first_flow=first_flow, series_path=None if series_path is None else str(series_path))
+    if thr is not None:
+        S[K.S_EVMODE] = K.EV_THRESHOLDS
+        S[K.S_XSTOP], S[K.S_XRESTART], S[K.S_TMINP], S[K.S_TEND] = thr
+        settings.update(w_zero=None, min_flow_mass=None, x_stop=thr[0], x_restart=thr[1], min_pause=thr[2],
+                        end_quiet=thr[3])
 
     writer_cm = contextlib.nullcontext(None)
     if store:
