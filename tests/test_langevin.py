@@ -176,10 +176,11 @@ def test_time_limit_censors_and_never_drops():
     # censored flows were cut at t_max (within the last two frames of the record)
     last = ev[ev["censored"]]
     np.testing.assert_allclose(last["start"] + last["duration"], 0.6 - 1 / 130, atol=1.5 / 130)
-    # flows clogged by then are complete, with the clog before t_max
+    # flows absorbed by then are complete, with the clog at t_max at the latest (the five-frame
+    # slope sees the stop up to two frames after the path stops: the segmentation's known lag)
     done = ev[~ev["flow_id"].map(cens)]
     ends = done.groupby("flow_id").apply(lambda g: g["start"].iloc[-1] + g["duration"].iloc[-1])
-    assert (ends <= 0.6).all()
+    assert (ends <= 0.6 + 2 / 130 + 1e-9).all()
 
 
 # ---- the model's limits ---------------------------------------------------------------------

@@ -212,8 +212,12 @@ def _gamma_int(s, n):
 N_P = 16
 # layout of the settings vector S
 (S_FPS, S_NSUB, S_M, S_XB, S_WZERO, S_LMIN, S_LEND, S_KMAX, S_SCHEME, S_CAP, S_FCAP, S_STORE,
- S_TABLO, S_TABHI, S_MMIN, S_EVMODE, S_XSTOP, S_XRESTART, S_TMINP, S_TEND) = range(20)
-N_S = 20
+ S_TABLO, S_TABHI, S_MMIN, S_EVMODE, S_XSTOP, S_XRESTART, S_TMINP, S_TEND, S_FAR) = range(21)
+N_S = 21
+#: The step far from x = 0 (in the Lamperti variable): stochastic Heun, or for Psi = 1 the
+#: simplified weak order-2 Taylor scheme (the same order, a shorter dependency chain).
+FAR_HEUN = 0
+FAR_TAYLOR = 1
 #: Event definitions: the segmentation of the sampled mass series (as an experiment), or the
 #: threshold crossings of x of the first-passage theory (:mod:`hopperflow.model.first_passage`).
 EV_FRAMES = 0
@@ -440,6 +444,31 @@ def _mu_z(z, shift, b_half, invb, x0, cf, code, a, invx0, table, tlo, thi):
 
 
 @njit(cache=True, inline="always")
+def _taylor_z(z, dw, hs, shift, b, b_half, invb, x0, cf):
+    """One step of the simplified weak order-2 Taylor scheme for additive noise (Kloeden & Platen
+    1992, Eq. 14.2.1), z' = z + mu h + dW + mu' dW h / 2 + (mu mu' + mu'' / 2) h^2 / 2, in the
+    Lamperti variable z for Psi = 1.  mu, mu', mu'' all depend on z alone, so they are evaluated
+    side by side: the step's dependency chain is about half the stochastic Heun step's (whose
+    corrector must wait for the predictor), at the same weak order."""
+    c2 = cf * x0
+    x = b_half * z * z - shift
+    h = x * (c2 - cf * x)
+    hx = c2 - 2.0 * cf * x
+    bz = b * z
+    h1 = hx * bz  # dh/dz
+    h2 = hx * b - 2.0 * cf * bz * bz  # d2h/dz2
+    r = 1.0 / z
+    ei = shift * invb
+    q = 0.5 * z - ei * r  # x / (b z)
+    q1 = 0.5 + ei * r * r
+    q2 = -2.0 * ei * r * r * r
+    mu = h * q - 0.5 * r
+    mu1 = h1 * q + h * q1 + 0.5 * r * r
+    mu2 = h2 * q + 2.0 * h1 * q1 + h * q2 - r * r * r
+    return z + mu * hs + dw + 0.5 * mu1 * dw * hs + 0.5 * (mu * mu1 + 0.5 * mu2) * hs * hs
+
+
+@njit(cache=True, inline="always")
 def _rate(x, y, r0u, r1u, r10):
     if x <= 0.0:
         return 0.0
@@ -492,6 +521,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
     m_min = S[S_MMIN]
     k_max = int(S[S_KMAX])
     em = int(S[S_SCHEME]) == SCHEME_EM
+    taylor = S[S_FAR] == FAR_TAYLOR and code == 0
     store = S[S_STORE] != 0.0
     fcap = f_mass.shape[0]
     thr = int(S[S_EVMODE]) == EV_THRESHOLDS
@@ -570,8 +600,16 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                         if not zok:
                             z = math.sqrt((x + shift) * twob)
                         dw = (sq_big if u == m_big else math.sqrt(hs)) * rng_normal(s, cache)
-                        mu = _mu_z(z, shift, b_half, invb, x0, cf, code, pa, invx0, table, tlo, thi)
-                        zp = z + mu * hs + dw
+                        if taylor:
+                            zn = _taylor_z(z, dw, hs, shift, b, b_half, invb, x0, cf)
+                            if zn > 0.0:
+                                z = zn
+                                zok = True
+                                xn = b_half * zn * zn - shift
+                            zp = -1.0
+                        else:
+                            mu = _mu_z(z, shift, b_half, invb, x0, cf, code, pa, invx0, table, tlo, thi)
+                            zp = z + mu * hs + dw
                         if zp > 0.0:
                             zn = z + 0.5 * (mu + _mu_z(zp, shift, b_half, invb, x0, cf, code, pa, invx0, table,
                                                        tlo, thi)) * hs + dw

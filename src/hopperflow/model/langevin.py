@@ -44,6 +44,8 @@ _TAB_LO, _TAB_HI, _TAB_N = -2.0, 6.0, 8001
 
 SCHEMES = ("cir", "em")
 EVENT_MODES = ("segments", "thresholds")
+#: The step far from x = 0 (see ``docs/langevin.md``); a module setting for convergence studies.
+_FAR_STEP = K.FAR_TAYLOR
 
 
 def demo_params() -> LangevinParams:
@@ -200,6 +202,7 @@ def _settings_vector(params, *, fps, dt, pause_substeps, t_max, scheme, seg, sto
     S[K.S_TABLO] = _TAB_LO
     S[K.S_TABHI] = _TAB_HI
     S[K.S_EVMODE] = K.EV_FRAMES
+    S[K.S_FAR] = _FAR_STEP
     return S, h0
 
 
