@@ -37,6 +37,7 @@ def _fmt(s):
 
 def time_to_solution(params, n_flows, ref_dt, threads):
     simulate(params, 50, seed=0)  # compile
+    simulate_reference(params, 20, seed=0, dt=1e-3)  # compile the segmentation
     t, c = time.perf_counter(), time.process_time()
     ours = simulate(params, n_flows, seed=1, n_threads=threads)
     t_ours, c_ours = time.perf_counter() - t, time.process_time() - c
@@ -52,32 +53,32 @@ def time_to_solution(params, n_flows, ref_dt, threads):
     print(f"ratio numpy / hopperflow: {t_ref / t_ours:.1f}x wall time "
           f"(CPU time: hopperflow {c_ours:.2f} s over {threads} threads, numpy {c_ref:.2f} s, "
           f"ratio {c_ref / c_ours:.1f}x)")
+    print(f"numpy EM reference: {steps / c_ref:.3g} steps per CPU-second over the whole run "
+          f"(slots refilled at frame boundaries; segmentation and the shrinking end included)")
     return steps / c_ref
 
 
 def numpy_full_width_rate(params, dt, width=8192, n_steps=400, seed=0) -> float:
-    """Steps per CPU-second of a full-width vectorised numpy Euler-Maruyama step of the model.
+    """Steps per CPU-second of the reference's vectorised numpy Euler-Maruyama step at full width.
 
-    The time-to-solution reference drops trajectories as they clog, so its late steps run on
-    short arrays; this loop keeps every slot busy (a clogged slot restarts at x0), which is the
-    fairest per-step comparison for a vectorised implementation.
+    The very step of :func:`simulate_reference` (``hopperflow.model.reference._Slots``: in
+    place, random numbers drawn into buffers, slots refilled at frame boundaries), timed on
+    ``width`` slots that stay busy, so neither the end of a run (when fewer flows remain than
+    slots) nor the segmentation is in it: the per-step figure to compare with the kernel's.
     """
-    rng = np.random.default_rng(seed)
-    x0, c_f, b, eps = params.x0, 1.0 / (params.tau0 * params.x0**2), params.delta / params.x0, params.eps
-    r0u, r1u = params.r0 / x0, params.r1 / x0
-    x = np.full(width, x0)
-    y = rng.random(width) < params.r0 / (params.r0 + params.r1)
-    m = np.zeros(width)
-    c = time.process_time()
-    for _ in range(n_steps):
-        xp = np.maximum(x, 0.0)
-        xn = x + (x * x) * (x0 - x) * c_f * dt + np.sqrt(2.0 * dt * (b * xp + eps * y)) * rng.standard_normal(width)
-        m += 0.5 * dt * (x + xn)
-        y ^= rng.random(width) < -np.expm1(-dt * np.where(y, r1u, r0u) * xp)
-        x = xn
-        dead = ~y & (x <= 0.0)
-        x[dead] = x0
-    return width * n_steps / (time.process_time() - c)
+    from hopperflow.model.reference import _Slots
+
+    # more flows than the slots can finish in that time, so no slot ever falls idle
+    slots = _Slots(params, 4 * width, np.random.Generator(np.random.SFC64(seed)), dt=dt, fps=130.0,
+                   k_max=int(round(600.0 * 130.0)), width=width)
+    frames = max(1, -(-n_steps // slots.n_sub))
+    slots.frame()  # warm up
+    s0, c = slots.steps, time.process_time()
+    for _ in range(frames):
+        slots.frame()
+    cpu = time.process_time() - c
+    assert slots.next_id < slots.n_flows and slots.w == width
+    return (slots.steps - s0) / cpu
 
 
 def steps_per_second(params, numpy_rate):
