@@ -513,7 +513,14 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
     n_sub = int(S[S_NSUB])  # fine sub-steps per frame
     h1 = 1.0 / (fps * n_sub)
     h_big = m_big * h1
+    inv_k2h1 = 1.0 / (KAPPA * KAPPA * h1)
     sq_big = math.sqrt(h_big)
+    # square roots of the step sizes u h1 (u = 1 .. m_big): looked up, not computed, because in
+    # pauses the step size depends on x, which puts its square root on the step's dependency chain
+    sq_tab = np.empty(m_big + 1)
+    for k in range(m_big + 1):
+        sq_tab[k] = math.sqrt(k * h1)
+    sq_eps = math.sqrt(2.0 * eps)
     xb = S[S_XB]
     w_zero = S[S_WZERO]
     l_min = int(S[S_LMIN])
@@ -632,8 +639,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                         d = -x * inv_sig0
                     else:
                         d = math.sqrt((x + e_shift) * twob) - z0
-                    q = d / KAPPA
-                    qq = q * q / h1
+                    qq = d * d * inv_k2h1  # (d / KAPPA)^2 / h1, without a division on the step's chain
                     u = m_big if qq >= m_big else int(qq)
                     if u > n_sub - pos:
                         u = n_sub - pos
@@ -642,13 +648,13 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                     hs = u * h1
                     xn = math.nan
                     if u > 1 and x <= 0.0:
-                        dw = math.sqrt(2.0 * eps * hs) * rng_normal(s, cache)
+                        dw = sq_eps * sq_tab[u] * rng_normal(s, cache)
                         f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
                         xp = x + f * hs + dw
                         xn = x + 0.5 * (f + xp * _h(xp, x0, cf, code, pa, invx0, table, tlo, thi)) * hs + dw
                     elif u > 1:
                         zs = math.sqrt((x + e_shift) * twob)
-                        dw = math.sqrt(hs) * rng_normal(s, cache)
+                        dw = sq_tab[u] * rng_normal(s, cache)
                         mu = _mu_z(zs, e_shift, b_half, invb, x0, cf, code, pa, invx0, table, tlo, thi)
                         zp = zs + mu * hs + dw
                         if zp > 0.0:
@@ -662,7 +668,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                     if math.isnan(xn):
                         f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
                         v = (b * x if x > 0.0 else 0.0) + eps
-                        xn = x + f * hs + math.sqrt(2.0 * v * hs) * rng_normal(s, cache)
+                        xn = x + f * hs + math.sqrt(2.0 * v) * sq_tab[u] * rng_normal(s, cache)
                 t0 = frame * fdt + pos * h1
                 steps += 1
                 pos += u
