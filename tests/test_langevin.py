@@ -37,7 +37,7 @@ def _xoshiro_py(state, n):
 
 def test_xoshiro_matches_the_reference_algorithm():
     s = np.array([1, 2, 3, 4], np.uint64)
-    got = [int(K._next(s)) for _ in range(8)]
+    got = [int(K._next(s, 0)) for _ in range(8)]
     want = _xoshiro_py([1, 2, 3, 4], 8)
     assert got == want
     assert want[:2] == [41943041, 58720359]  # worked by hand from the algorithm
@@ -45,11 +45,10 @@ def test_xoshiro_matches_the_reference_algorithm():
 
 def test_uniform_and_normal_moments():
     s = np.empty(4, np.uint64)
-    K.rng_seed(s, np.uint64(1), np.uint64(2), 0)
-    cache = np.zeros(2)
+    K.rng_seed(s, 0, np.uint64(1), np.uint64(2), 0)
     n = 40000
-    u = np.array([K.rng_uniform(s) for _ in range(n)])
-    z = np.array([K.rng_normal(s, cache) for _ in range(n)])
+    u = np.array([K.rng_uniform(s, 0) for _ in range(n)])
+    z = np.array([K.rng_normal(s, 0) for _ in range(n)])
     assert u.min() > 0 and u.max() <= 1
     assert abs(u.mean() - 0.5) < 4 * np.sqrt(1 / 12 / n)
     assert abs(z.mean()) < 4 / np.sqrt(n)
@@ -60,8 +59,7 @@ def test_ziggurat_normals_have_the_normal_law_and_tails():
     from scipy import stats
 
     s = np.empty(4, np.uint64)
-    K.rng_seed(s, np.uint64(11), np.uint64(12), 3)
-    cache = np.zeros(2)
+    K.rng_seed(s, 0, np.uint64(11), np.uint64(12), 3)
     n = 200000
     z = K.normals(s, n)
     assert stats.kstest(z, "norm").pvalue > 1e-3
@@ -69,15 +67,14 @@ def test_ziggurat_normals_have_the_normal_law_and_tails():
     p_tail = 2 * stats.norm.sf(3.442619855899)
     assert abs(np.mean(np.abs(z) > 3.442619855899) - p_tail) < 4 * np.sqrt(p_tail / n)
     assert abs(np.mean(z > 2.0) - stats.norm.sf(2.0)) < 4 * np.sqrt(stats.norm.sf(2.0) / n)
-    assert cache[0] == 0.0
 
 
 def test_streams_of_neighbouring_trajectories_are_uncorrelated():
     a, b = np.empty(4, np.uint64), np.empty(4, np.uint64)
-    K.rng_seed(a, np.uint64(7), np.uint64(9), 100)
-    K.rng_seed(b, np.uint64(7), np.uint64(9), 101)
-    ua = np.array([K.rng_uniform(a) for _ in range(20000)])
-    ub = np.array([K.rng_uniform(b) for _ in range(20000)])
+    K.rng_seed(a, 0, np.uint64(7), np.uint64(9), 100)
+    K.rng_seed(b, 0, np.uint64(7), np.uint64(9), 101)
+    ua = np.array([K.rng_uniform(a, 0) for _ in range(20000)])
+    ub = np.array([K.rng_uniform(b, 0) for _ in range(20000)])
     assert abs(np.corrcoef(ua, ub)[0, 1]) < 4 / np.sqrt(20000)
 
 
@@ -86,11 +83,10 @@ def test_cir_step_absorbs_with_the_exact_probability():
     # frozen drift 0: dx = sqrt(2 b x) dW is a scaled squared Bessel process of dimension 0,
     # P(x_h = 0) = exp(-x / (b h)), E[x_h] = x, Var[x_h] = 2 b x h
     s = np.empty(4, np.uint64)
-    K.rng_seed(s, np.uint64(3), np.uint64(4), 0)
-    cache = np.zeros(2)
+    K.rng_seed(s, 0, np.uint64(3), np.uint64(4), 0)
     b, h, x = 400.0, 1e-3, 2.0
     n = 30000
-    xs = np.array([K._cir_step(x, 0.0, h, 0.0, b, s, cache) for _ in range(n)])
+    xs = np.array([K._cir_step(x, 0.0, h, 0.0, b, s, 0) for _ in range(n)])
     p0 = np.exp(-x / (b * h))
     assert abs(np.mean(xs == 0) - p0) < 4 * np.sqrt(p0 * (1 - p0) / n)
     assert abs(xs.mean() - x) < 4 * np.sqrt(2 * b * x * h / n)
@@ -240,3 +236,16 @@ def test_unusual_parameters_give_valid_tables(change, kwargs):
     ev = validate_events(res.events)
     assert ev["flow_id"].nunique() == 40
     assert np.isfinite(ev[["start", "duration", "mass"]].to_numpy()).all()
+
+
+@pytest.mark.parametrize("kw", [{}, {"t_max": 0.5}, {"t_max": 0.003}])
+def test_em_lane_kernel_equals_the_one_trajectory_kernel(monkeypatch, kw):
+    # Euler-Maruyama runs on interleaved lanes; each flow must come out bit for bit as from the
+    # one-trajectory-at-a-time kernel (same arithmetic, same stream), also when censored
+    from hopperflow.model import langevin as L
+
+    a = simulate(P, 300, seed=21, scheme="em", **kw)
+    monkeypatch.setattr(L, "_EM_LANES", False)
+    b = simulate(P, 300, seed=21, scheme="em", **kw)
+    pd.testing.assert_frame_equal(a.events, b.events)
+    assert a.n_steps == b.n_steps and a.n_censored == b.n_censored

@@ -60,37 +60,44 @@ def _mix64(z):
 
 
 @njit(cache=True)
-def rng_seed(s, key0, key1, index):
-    """Seed the xoshiro256++ state ``s`` (uint64[4]) for trajectory ``index``."""
+def rng_seed(s, o, key0, key1, index):
+    """Seed the xoshiro256++ state ``s[o:o + 4]`` (uint64) for trajectory ``index``.
+
+    Every generator function takes the state array and the offset ``o`` of its four words, so
+    that many generators live in one flat array (one per lane of the kernel) without views."""
     z = _mix64(key0 ^ _mix64(key1 + np.uint64(index) * _GOLDEN))
     for i in range(4):
         z = z + _GOLDEN
-        s[i] = _mix64(z)
-    if s[0] == 0 and s[1] == 0 and s[2] == 0 and s[3] == 0:  # pragma: no cover (prob. 2^-256)
-        s[0] = _GOLDEN
+        s[o + i] = _mix64(z)
+    if s[o] == 0 and s[o + 1] == 0 and s[o + 2] == 0 and s[o + 3] == 0:  # pragma: no cover (prob. 2^-256)
+        s[o] = _GOLDEN
 
 
 @njit(cache=True, inline="always")
-def _next(s):
-    s0 = s[0]
-    s3 = s[3]
+def _next(s, o):
+    s0 = s[o]
+    s1 = s[o + 1]
+    s2 = s[o + 2]
+    s3 = s[o + 3]
     a = s0 + s3
     result = ((a << _U23) | (a >> _U41)) + s0
-    t = s[1] << _U17
-    s[2] ^= s0
-    s[3] ^= s[1]
-    s[1] ^= s[2]
-    s[0] ^= s[3]
-    s[2] ^= t
-    s3 = s[3]
-    s[3] = (s3 << _U45) | (s3 >> _U19)
+    t = s1 << _U17
+    s2 ^= s0
+    s3 ^= s1
+    s1 ^= s2
+    s0 ^= s3
+    s2 ^= t
+    s[o] = s0
+    s[o + 1] = s1
+    s[o + 2] = s2
+    s[o + 3] = (s3 << _U45) | (s3 >> _U19)
     return result
 
 
 @njit(cache=True, inline="always")
-def rng_uniform(s):
+def rng_uniform(s, o):
     """A uniform number in (0, 1] (53 random bits)."""
-    return (float(_next(s) >> _U11) + 1.0) * _TWO53
+    return (float(_next(s, o) >> _U11) + 1.0) * _TWO53
 
 
 def _ziggurat_tables():
@@ -132,11 +139,10 @@ def _int32_hi(r):
 
 
 @njit(cache=True, inline="always")
-def rng_normal(s, cache):
+def rng_normal(s, o):
     """A standard normal number (128-layer ziggurat, Marsaglia & Tsang 2000): the layer from the
-    low 7 bits and the abscissa from the high 32 bits of one 64-bit draw.  ``cache`` is unused
-    (kept for the call signature)."""
-    r = _next(s)
+    low 7 bits and the abscissa from the high 32 bits of one 64-bit draw."""
+    r = _next(s, o)
     iz = np.int64(r & _U127)
     hz = _int32_hi(r)
     if abs(hz) < _ZKN[iz]:
@@ -144,15 +150,15 @@ def rng_normal(s, cache):
     while True:
         if iz == 0:
             while True:
-                xx = -math.log(rng_uniform(s)) / _ZR
-                yy = -math.log(rng_uniform(s))
+                xx = -math.log(rng_uniform(s, o)) / _ZR
+                yy = -math.log(rng_uniform(s, o))
                 if yy + yy >= xx * xx:
                     break
             return _ZR + xx if hz > 0 else -_ZR - xx
         xx = hz * _ZWN[iz]
-        if _ZFN[iz] + rng_uniform(s) * (_ZFN[iz - 1] - _ZFN[iz]) < math.exp(-0.5 * xx * xx):
+        if _ZFN[iz] + rng_uniform(s, o) * (_ZFN[iz - 1] - _ZFN[iz]) < math.exp(-0.5 * xx * xx):
             return xx
-        r = _next(s)
+        r = _next(s, o)
         iz = np.int64(r & _U127)
         hz = _int32_hi(r)
         if abs(hz) < _ZKN[iz]:
@@ -161,23 +167,22 @@ def rng_normal(s, cache):
 
 @njit(cache=True)
 def normals(s, n):
-    """n standard normal numbers from the generator state ``s`` (for tests)."""
-    cache = np.zeros(2)
+    """n standard normal numbers from the generator state ``s[0:4]`` (for tests)."""
     out = np.empty(n)
     for i in range(n):
-        out[i] = rng_normal(s, cache)
+        out[i] = rng_normal(s, 0)
     return out
 
 
 @njit(cache=True)
-def rng_exponential(s):
-    return -math.log(rng_uniform(s))
+def rng_exponential(s, o):
+    return -math.log(rng_uniform(s, o))
 
 
 @njit(cache=True)
-def _poisson_small(s, mu):
+def _poisson_small(s, o, mu):
     # inversion by sequential search; used for mu < LAM_SWITCH / 2 only
-    u = rng_uniform(s)
+    u = rng_uniform(s, o)
     p = math.exp(-mu)
     cdf = p
     n = 0
@@ -189,12 +194,12 @@ def _poisson_small(s, mu):
 
 
 @njit(cache=True)
-def _gamma_int(s, n):
+def _gamma_int(s, o, n):
     # Gamma(n, 1) for a small integer n: sum of n exponentials
     prod = 1.0
     acc = 0.0
     for _ in range(n):
-        prod *= rng_uniform(s)
+        prod *= rng_uniform(s, o)
         if prod < 1e-280:
             acc -= math.log(prod)
             prod = 1.0
@@ -236,7 +241,7 @@ KAPPA = 4.0
 
 
 @njit(cache=True)
-def _cir_step(x, shift, hs, k, b, s, cache):
+def _cir_step(x, shift, hs, k, b, s, o):
     """Frozen-coefficient CIR step of x' = x + shift: dx' = k (x'- shift) dt + sqrt(2 b x') dW.
 
     Returns the new x (for shift = 0: exact transition of dx = k x dt + sqrt(2 b x) dW)."""
@@ -253,12 +258,12 @@ def _cir_step(x, shift, hs, k, b, s, cache):
         # (sig z + mu)^2 with mean lam and variance 4 lam, as chi'^2_0(lam)
         s2 = 2.0 / (1.0 + math.sqrt(1.0 - 2.0 / lam))
         mu = math.sqrt(lam - s2)
-        z = math.sqrt(s2) * rng_normal(s, cache) + mu
+        z = math.sqrt(s2) * rng_normal(s, o) + mu
         return x * ek + c * (z * z - lam)
-    n = _poisson_small(s, 0.5 * lam)
+    n = _poisson_small(s, o, 0.5 * lam)
     if n == 0:
         return -shift
-    return 2.0 * c * _gamma_int(s, n) - shift
+    return 2.0 * c * _gamma_int(s, o, n) - shift
 
 
 # --------------------------------------------------------------------------------------------
@@ -477,14 +482,13 @@ def _rate(x, y, r0u, r1u, r10):
     return r10 + r1u * x
 
 
-@njit(cache=True, fastmath={"contract"}, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_mass, f_x, f_y, diag):
     """Simulate flow ``gid``; fill its segment rows and (if stored) its frames.
 
     diag: int64[6] = n_segments, censored, n_steps, n_frames, absorbed, y at start."""
     s = np.empty(4, np.uint64)
-    rng_seed(s, key0, key1, gid)
-    cache = np.zeros(2)
+    rng_seed(s, 0, key0, key1, gid)
     g = np.zeros(N_G)
 
     # model constants
@@ -545,11 +549,11 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
         g0 = _rate(x, 0, r0u, r1u, r10)
         g1 = _rate(x, 1, r0u, r1u, r10)
         y = 0
-        if g0 > 0.0 and rng_uniform(s) * (g0 + g1) <= g0:
+        if g0 > 0.0 and rng_uniform(s, 0) * (g0 + g1) <= g0:
             y = 1
     else:
         # a draw from a tabulated start distribution: rows (cdf, x, half width, y)
-        u = rng_uniform(s)
+        u = rng_uniform(s, 0)
         lo = 0
         hi = start.shape[0] - 1
         while lo < hi:
@@ -558,10 +562,10 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                 lo = mid + 1
             else:
                 hi = mid
-        x = start[lo, 1] + (2.0 * rng_uniform(s) - 1.0) * start[lo, 2]
+        x = start[lo, 1] + (2.0 * rng_uniform(s, 0) - 1.0) * start[lo, 2]
         y = int(start[lo, 3])
     diag[5] = y
-    clock = rng_exponential(s)
+    clock = rng_exponential(s, 0)
     hazard = 0.0
     rc = _rate(x, y, r0u, r1u, r10)
     z = 0.0
@@ -598,7 +602,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                 if em:
                     f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
                     v = (b * x if x > 0.0 else 0.0) + eps * y
-                    xn = x + f * hs + math.sqrt(2.0 * v * hs) * rng_normal(s, cache)
+                    xn = x + f * hs + math.sqrt(2.0 * v * hs) * rng_normal(s, 0)
                     zok = False
                 elif y == 0 or x + e_shift >= xb:
                     xn = math.nan
@@ -606,7 +610,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                         # far from x = 0: stochastic Heun in z (additive noise, weak order 2)
                         if not zok:
                             z = math.sqrt((x + shift) * twob)
-                        dw = (sq_big if u == m_big else math.sqrt(hs)) * rng_normal(s, cache)
+                        dw = (sq_big if u == m_big else math.sqrt(hs)) * rng_normal(s, 0)
                         if taylor:
                             zn = _taylor_z(z, dw, hs, shift, b, b_half, invb, x0, cf)
                             if zn > 0.0:
@@ -626,7 +630,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                                 xn = b_half * zn * zn - shift
                     if math.isnan(xn):
                         k = _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
-                        xn = _cir_step(x, shift, hs, k, b, s, cache)
+                        xn = _cir_step(x, shift, hs, k, b, s, 0)
                         zok = False
                 else:
                     # y = 1 near x = 0 (a pause): the noise sqrt(2 (b x+ + eps)) has a kink at
@@ -648,13 +652,13 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                     hs = u * h1
                     xn = math.nan
                     if u > 1 and x <= 0.0:
-                        dw = sq_eps * sq_tab[u] * rng_normal(s, cache)
+                        dw = sq_eps * sq_tab[u] * rng_normal(s, 0)
                         f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
                         xp = x + f * hs + dw
                         xn = x + 0.5 * (f + xp * _h(xp, x0, cf, code, pa, invx0, table, tlo, thi)) * hs + dw
                     elif u > 1:
                         zs = math.sqrt((x + e_shift) * twob)
-                        dw = sq_tab[u] * rng_normal(s, cache)
+                        dw = sq_tab[u] * rng_normal(s, 0)
                         mu = _mu_z(zs, e_shift, b_half, invb, x0, cf, code, pa, invx0, table, tlo, thi)
                         zp = zs + mu * hs + dw
                         if zp > 0.0:
@@ -668,7 +672,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                     if math.isnan(xn):
                         f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
                         v = (b * x if x > 0.0 else 0.0) + eps
-                        xn = x + f * hs + math.sqrt(2.0 * v) * sq_tab[u] * rng_normal(s, cache)
+                        xn = x + f * hs + math.sqrt(2.0 * v) * sq_tab[u] * rng_normal(s, 0)
                 t0 = frame * fdt + pos * h1
                 steps += 1
                 pos += u
@@ -688,7 +692,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                         y = 1 - y
                         zok = False
                         hazard = 0.0
-                        clock = rng_exponential(s)
+                        clock = rng_exponential(s, 0)
                         if rem <= 0.0:
                             break
                         hz = 0.5 * (_rate(x, y, r0u, r1u, r10) + _rate(xn, y, r0u, r1u, r10)) * hs * rem
@@ -718,7 +722,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                         else:
                             dd = (x_prev - xs) * (x - xs)
                             dx = d_stop0 + eps * y
-                            if dx > 0.0 and dd < 30.0 * dx * hs and rng_uniform(s) < math.exp(-dd / (dx * hs)):
+                            if dx > 0.0 and dd < 30.0 * dx * hs and rng_uniform(s, 0) < math.exp(-dd / (dx * hs)):
                                 frac = 0.5
                         if frac >= 0.0:
                             ph = 1
@@ -731,7 +735,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                         else:
                             dd = (xr - x_prev) * (xr - x)
                             dr = d_rest0 + eps * y
-                            if dd < 30.0 * dr * hs and rng_uniform(s) < math.exp(-dd / (dr * hs)):
+                            if dd < 30.0 * dr * hs and rng_uniform(s, 0) < math.exp(-dd / (dr * hs)):
                                 frac = 0.5
                         tc = t0 + frac * hs
                         if frac >= 0.0 and tc - ta < t_end:
@@ -809,3 +813,204 @@ def run_chunk_serial(gid0, n, key0, key1, P, S, table, start, o_start, o_len, o_
     for i in range(n):
         _trajectory(gid0 + i, key0, key1, P, S, table, start, o_start[i], o_len[i], o_mass[i], f_mass[i],
                     f_x[i], f_y[i], diag[i])
+
+
+# --------------------------------------------------------------------------------------------
+# Euler-Maruyama on interleaved lanes
+# --------------------------------------------------------------------------------------------
+#: Trajectories stepped side by side by one thread in the Euler-Maruyama kernel.  One step of
+#: one trajectory is a chain of dependent operations (a square root, the drift) that leaves most
+#: of the core idle; stepping several trajectories in turn lets the out-of-order core overlap
+#: their chains.  The uniform step keeps the lanes in lockstep (n_sub steps per frame each).
+EM_LANES = 4
+#: Rows per parallel block of the Euler-Maruyama kernel (a block's lanes refill from its rows).
+EM_BLOCK = 256
+
+
+@njit(cache=True, inline="always")
+def _em_lane_begin(i, row, gid0, key0, key1, rs, gs, start, x0, r0u, r1u, r10, fps, w_zero, l_min, l_end, m_min,
+                   o_start, o_len, o_mass, diag, lx, ly, lclk, lrc):
+    so = 4 * i
+    rng_seed(rs, so, key0, key1, gid0 + row)
+    g = gs[i]
+    g[:] = 0.0
+    if start.shape[0] == 0:
+        x = x0
+        g0 = _rate(x, 0, r0u, r1u, r10)
+        g1 = _rate(x, 1, r0u, r1u, r10)
+        y = 0
+        if g0 > 0.0 and rng_uniform(rs, so) * (g0 + g1) <= g0:
+            y = 1
+    else:
+        u = rng_uniform(rs, so)
+        lo = 0
+        hi = start.shape[0] - 1
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if start[mid, 0] < u:
+                lo = mid + 1
+            else:
+                hi = mid
+        x = start[lo, 1] + (2.0 * rng_uniform(rs, so) - 1.0) * start[lo, 2]
+        y = int(start[lo, 3])
+    diag[row, 5] = y
+    lx[i] = x
+    ly[i] = y
+    lclk[i] = rng_exponential(rs, so)
+    lrc[i] = _rate(x, y, r0u, r1u, r10)
+    seg_push(g, 0.0, fps, w_zero, l_min, l_end, m_min, o_start[row], o_len[row], o_mass[row])
+
+
+@njit(cache=True, error_model="numpy")
+def run_em_lanes(lo, hi, lanes, gid0, key0, key1, P, S, table, start, o_start, o_len, o_mass, diag):
+    """Euler-Maruyama flows of rows ``lo .. hi - 1`` (``flow_id = gid0 + row``) on ``lanes`` lanes,
+    events by segmentation, no series.  Each trajectory's arithmetic and random stream are those
+    of :func:`_trajectory` with ``SCHEME_EM``, so the two give identical results (tested)."""
+    x0 = P[P_X0]
+    cf = P[P_CF]
+    b = P[P_B]
+    eps = P[P_EPS]
+    r0u = P[P_R0U]
+    r1u = P[P_R1U]
+    r10 = P[P_R10]
+    code = int(P[P_PSI])
+    pa = P[P_A]
+    invx0 = P[P_INVX0]
+    tlo = S[S_TABLO]
+    thi = S[S_TABHI]
+    fps = S[S_FPS]
+    n_sub = int(S[S_NSUB])
+    h1 = 1.0 / (fps * n_sub)
+    hs = int(S[S_M]) * h1  # the scalar kernel's big step (one fine sub-step for EM)
+    w_zero = S[S_WZERO]
+    l_min = int(S[S_LMIN])
+    l_end = int(S[S_LEND])
+    m_min = S[S_MMIN]
+    k_max = int(S[S_KMAX])
+    lx = np.zeros(lanes)
+    ly = np.zeros(lanes, np.int64)
+    lm = np.zeros(lanes)
+    lclk = np.zeros(lanes)
+    lhaz = np.zeros(lanes)
+    lrc = np.zeros(lanes)
+    lsteps = np.zeros(lanes, np.int64)
+    lframe = np.zeros(lanes, np.int64)
+    lnaft = np.zeros(lanes, np.int64)
+    labs = np.zeros(lanes, np.bool_)
+    lrow = np.full(lanes, -1, np.int64)
+    rs = np.zeros(4 * lanes, np.uint64)
+    gs = np.zeros((lanes, N_G))
+    nxt = lo
+    live = 0
+    for i in range(lanes):
+        if nxt < hi and k_max > 0:
+            _em_lane_begin(i, nxt, gid0, key0, key1, rs, gs, start, x0, r0u, r1u, r10, fps, w_zero, l_min, l_end,
+                           m_min, o_start, o_len, o_mass, diag, lx, ly, lclk, lrc)
+            lrow[i] = nxt
+            nxt += 1
+            live += 1
+    while live > 0:
+        for _k in range(n_sub):
+            for i in range(lanes):
+                if lrow[i] < 0 or labs[i]:
+                    continue
+                so = 4 * i
+                x = lx[i]
+                y = ly[i]
+                f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
+                v = (b * x if x > 0.0 else 0.0) + eps * y
+                xn = x + f * hs + math.sqrt(2.0 * v * hs) * rng_normal(rs, so)
+                lm[i] += 0.5 * (x + xn) * hs
+                lsteps[i] += 1
+                rc = lrc[i]
+                rn = _rate(xn, y, r0u, r1u, r10)
+                hz = 0.5 * (rc + rn) * hs
+                hazard = lhaz[i]
+                clock = lclk[i]
+                if hazard + hz < clock:
+                    lhaz[i] = hazard + hz
+                else:
+                    rem = 1.0
+                    while True:
+                        rem *= 1.0 - (clock - hazard) / hz
+                        y = 1 - y
+                        hazard = 0.0
+                        clock = rng_exponential(rs, so)
+                        if rem <= 0.0:
+                            break
+                        hz = 0.5 * (_rate(x, y, r0u, r1u, r10) + _rate(xn, y, r0u, r1u, r10)) * hs * rem
+                        if hazard + hz < clock:
+                            hazard += hz
+                            break
+                    rn = _rate(xn, y, r0u, r1u, r10)
+                    ly[i] = y
+                    lhaz[i] = hazard
+                    lclk[i] = clock
+                lrc[i] = rn
+                if y == 0 and xn <= 0.0:
+                    lm[i] -= 0.5 * xn * hs  # the continuous path stops at x = 0
+                    xn = 0.0
+                    labs[i] = True
+                lx[i] = xn
+        for i in range(lanes):
+            row = lrow[i]
+            if row < 0:
+                continue
+            g = gs[i]
+            frame = lframe[i] + 1
+            lframe[i] = frame
+            over = seg_push(g, lm[i], fps, w_zero, l_min, l_end, m_min, o_start[row], o_len[row], o_mass[row])
+            if labs[i] and not over:
+                # as in _trajectory: a zero-flow run after the clog reaches l_end frames for sure
+                lnaft[i] += 1
+                if lnaft[i] >= 6 and g[G_INZERO] != 0.0 and g[G_TENT] == 0.0:
+                    a = int(g[G_A])
+                    fsf = int(g[G_FS])
+                    _emit(g, fsf, a - fsf, g[G_MA] - g[G_MFS], o_start[row], o_len[row], o_mass[row])
+                    g[G_OVER] = 1.0
+                    over = True
+                    lframe[i] = a + l_end + 1
+            if not over and (frame < k_max or labs[i]):
+                continue
+            if not over:
+                seg_finish(g, l_min, o_start[row], o_len[row], o_mass[row])
+            diag[row, 0] = int(g[G_NSEG])
+            diag[row, 1] = 1 if g[G_CENS] != 0.0 else 0
+            diag[row, 2] = lsteps[i]
+            diag[row, 3] = lframe[i] + 1
+            diag[row, 4] = 1 if labs[i] else 0
+            lrow[i] = -1
+            live -= 1
+            if nxt < hi:
+                lx[i] = 0.0
+                lm[i] = 0.0
+                lhaz[i] = 0.0
+                lsteps[i] = 0
+                lframe[i] = 0
+                lnaft[i] = 0
+                labs[i] = False
+                _em_lane_begin(i, nxt, gid0, key0, key1, rs, gs, start, x0, r0u, r1u, r10, fps, w_zero, l_min, l_end,
+                               m_min, o_start, o_len, o_mass, diag, lx, ly, lclk, lrc)
+                lrow[i] = nxt
+                nxt += 1
+                live += 1
+    # k_max = 0: every flow is censored at its start
+    for row in range(nxt, hi):
+        _em_lane_begin(0, row, gid0, key0, key1, rs, gs, start, x0, r0u, r1u, r10, fps, w_zero, l_min, l_end,
+                       m_min, o_start, o_len, o_mass, diag, lx, ly, lclk, lrc)
+        seg_finish(gs[0], l_min, o_start[row], o_len[row], o_mass[row])
+        diag[row, 0] = int(gs[0, G_NSEG])
+        diag[row, 1] = 1 if gs[0, G_CENS] != 0.0 else 0
+        diag[row, 2] = 0
+        diag[row, 3] = 1
+        diag[row, 4] = 0
+
+
+@njit(cache=True, parallel=True)
+def run_chunk_em(gid0, n, key0, key1, P, S, table, start, o_start, o_len, o_mass, diag):
+    """Euler-Maruyama flows gid0 .. gid0 + n - 1 in parallel (blocks of EM_BLOCK rows, EM_LANES lanes)."""
+    nb = (n + EM_BLOCK - 1) // EM_BLOCK
+    for k in prange(nb):
+        lo = k * EM_BLOCK
+        run_em_lanes(lo, min(n, lo + EM_BLOCK), EM_LANES, gid0, key0, key1, P, S, table, start, o_start, o_len,
+                     o_mass, diag)

@@ -46,6 +46,8 @@ SCHEMES = ("cir", "em")
 EVENT_MODES = ("segments", "thresholds")
 #: The step far from x = 0 (see ``docs/langevin.md``); a module setting for convergence studies.
 _FAR_STEP = K.FAR_TAYLOR
+#: Euler-Maruyama runs on the interleaved-lane kernel (a module setting for tests and benchmarks).
+_EM_LANES = True
 
 
 def demo_params() -> LangevinParams:
@@ -270,8 +272,13 @@ def _run(gid0, n, keys, P, S, table, start, *, cap, fcap, parallel):
     f_x = np.zeros((n, fcap), np.float32)
     f_y = np.zeros((n, fcap), np.int8)
     diag = np.zeros((n, 6), np.int64)
-    fn = K.run_chunk if parallel else K.run_chunk_serial
-    fn(gid0, n, keys[0], keys[1], P, S, table, start, o_start, o_len, o_mass, f_mass, f_x, f_y, diag)
+    if (parallel and S[K.S_SCHEME] == K.SCHEME_EM and S[K.S_EVMODE] == K.EV_FRAMES and S[K.S_STORE] == 0.0
+            and _EM_LANES):
+        # the common Euler-Maruyama case on interleaved lanes (identical results, tested)
+        K.run_chunk_em(gid0, n, keys[0], keys[1], P, S, table, start, o_start, o_len, o_mass, diag)
+    else:
+        fn = K.run_chunk if parallel else K.run_chunk_serial
+        fn(gid0, n, keys[0], keys[1], P, S, table, start, o_start, o_len, o_mass, f_mass, f_x, f_y, diag)
     return o_start, o_len, o_mass, f_mass, f_x, f_y, diag
 
 
