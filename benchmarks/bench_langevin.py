@@ -159,6 +159,8 @@ def main():
     ap.add_argument("--ref-dt", type=float, default=None, help="step of the numpy reference, s")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--convergence", action="store_true")
+    ap.add_argument("--convergence-flows", type=int, default=100_000,
+                    help="flows per convergence run (20,000 resolve about 1.5%%, 200,000 about 0.4%%)")
     ap.add_argument("--sensitivity", action="store_true")
     ap.add_argument("--memory", type=int, default=0, help="also run this many flows and report peak memory")
     ap.add_argument("--skip-timing", action="store_true")
@@ -177,7 +179,7 @@ def main():
     if args.memory:
         memory(params, args.memory)
     if args.convergence:
-        convergence(params, 20000)
+        convergence(params, args.convergence_flows)
     if args.sensitivity:
         sensitivity(params, 3000)
 
