@@ -249,3 +249,29 @@ def test_em_lane_kernel_equals_the_one_trajectory_kernel(monkeypatch, kw):
     b = simulate(P, 300, seed=21, scheme="em", **kw)
     pd.testing.assert_frame_equal(a.events, b.events)
     assert a.n_steps == b.n_steps and a.n_censored == b.n_censored
+
+
+@pytest.mark.parametrize("mu", [0.0, 300.0])
+def test_brownian_pause_step_has_the_first_passage_law(mu):
+    # the pause step below x = 0: a Brownian endpoint, the passage to 0 decided by the endpoint's
+    # sign or the bridge probability, its time from K._bridge_passage.  Together they must give the
+    # first-passage law of a Brownian motion with drift mu from -d to 0, P(tau <= t), which is
+    # 2 Phi(-d / (sig sqrt t)) without drift and the inverse Gaussian law with it
+    from scipy import stats
+
+    s = np.empty(4, np.uint64)
+    K.rng_seed(s, 0, np.uint64(5), np.uint64(6), 0)
+    rng = np.random.default_rng(7)
+    d, sig2, h = 1.0, 2 * 555.7, 1e-3
+    n = 40000
+    w = -d + mu * h + np.sqrt(sig2 * h) * rng.standard_normal(n)
+    cross = (w >= 0) | (rng.random(n) < np.exp(-2 * d * np.abs(w) / (sig2 * h)))
+    taus = np.array([K._bridge_passage(d, abs(wi) / h, sig2, h, s, 0) for wi in w[cross]])
+    assert ((taus > 0) & (taus <= h)).all()
+    for t in (0.2 * h, 0.5 * h, h):
+        got = np.count_nonzero(taus <= t) / n
+        if mu == 0.0:
+            want = 2 * stats.norm.sf(d / np.sqrt(sig2 * t))
+        else:
+            want = stats.invgauss.cdf(t, mu=(d / mu) / (d * d / sig2), scale=d * d / sig2)
+        assert abs(got - want) < 4 * np.sqrt(want * (1 - want) / n), (t, got, want)

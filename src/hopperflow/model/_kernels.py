@@ -217,8 +217,12 @@ def _gamma_int(s, o, n):
 N_P = 16
 # layout of the settings vector S
 (S_FPS, S_NSUB, S_M, S_XB, S_WZERO, S_LMIN, S_LEND, S_KMAX, S_SCHEME, S_CAP, S_FCAP, S_STORE,
- S_TABLO, S_TABHI, S_MMIN, S_EVMODE, S_XSTOP, S_XRESTART, S_TMINP, S_TEND, S_FAR) = range(21)
-N_S = 21
+ S_TABLO, S_TABHI, S_MMIN, S_EVMODE, S_XSTOP, S_XRESTART, S_TMINP, S_TEND, S_FAR, S_PAUSE) = range(22)
+N_S = 22
+#: The step in pauses below the kink of the noise (y = 1, x < 0): refined towards the kink
+#: (PAUSE_REFINED), or whole Brownian steps with the passage to x = 0 sampled exactly.
+PAUSE_REFINED = 0
+PAUSE_BROWNIAN = 1
 #: The step far from x = 0 (in the Lamperti variable): stochastic Heun, or for Psi = 1 the
 #: simplified weak order-2 Taylor scheme (the same order, a shorter dependency chain).
 FAR_HEUN = 0
@@ -473,6 +477,30 @@ def _taylor_z(z, dw, hs, shift, b, b_half, invb, x0, cf):
     return z + mu * hs + dw + 0.5 * mu1 * dw * hs + 0.5 * (mu * mu1 + 0.5 * mu2) * hs * hs
 
 
+@njit(cache=True)
+def _bridge_passage(d, nu, sig2, h, s, o):
+    """Time of the first passage to 0 of a Brownian motion (variance sig2 per unit time) started at
+    -d < 0 and bridged to an endpoint at distance nu h from 0 after time h, given that it passes.
+
+    With the time change s = t h / (h - t) the bridge becomes a Brownian motion B with
+    B(s) + (b/h) s = d at the passage (b the endpoint), i.e. the first passage of a Brownian
+    motion with drift nu = |b|/h to the level d: inverse Gaussian IG(d/nu, d^2/sig2) (for b < 0
+    conditioned on passing, which flips the drift), Levy d^2 / (sig2 Z^2) for b = 0; sampled by
+    Michael, Schucany & Haas (1976), in a form without cancellation.  Returns t = S h / (h + S)."""
+    lam = d * d / sig2
+    z = rng_normal(s, o)
+    if nu <= 0.0:
+        sp = lam / (z * z) if z != 0.0 else math.inf
+    else:
+        mu = d / nu
+        a = 0.5 * mu * z * z / lam
+        xr = mu / (1.0 + a + math.sqrt(a * a + 2.0 * a))
+        sp = xr if rng_uniform(s, o) * (mu + xr) <= mu else mu * mu / xr
+    if math.isinf(sp):
+        return h
+    return sp * h / (h + sp)
+
+
 @njit(cache=True, inline="always")
 def _rate(x, y, r0u, r1u, r10):
     if x <= 0.0:
@@ -532,6 +560,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
     m_min = S[S_MMIN]
     k_max = int(S[S_KMAX])
     em = int(S[S_SCHEME]) == SCHEME_EM
+    brown = S[S_PAUSE] == PAUSE_BROWNIAN and eps > 0.0
     taylor = S[S_FAR] == FAR_TAYLOR and code == 0
     store = S[S_STORE] != 0.0
     fcap = f_mass.shape[0]
@@ -594,8 +623,8 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
         if frame >= k_max and not absorbed:
             break
         if not absorbed:
-            pos = 0
-            while pos < n_sub:
+            pos = 0.0  # fine sub-steps done in this frame (fractional after a passage time)
+            while pos < n_sub - 1e-9:
                 u = m_big if pos + m_big <= n_sub else n_sub - pos
                 hs = h_big if u == m_big else u * h1
                 shift = e_shift if y == 1 else 0.0
@@ -632,6 +661,30 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                         k = _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
                         xn = _cir_step(x, shift, hs, k, b, s, 0)
                         zok = False
+                elif brown and x < 0.0:
+                    # y = 1, x < 0 (a pause, below the kink of the noise at x = 0): the noise is
+                    # additive there and the switching rates vanish, so the path is a Brownian
+                    # motion with a weak drift until it reaches 0.  Whole step (stochastic Heun
+                    # for the drift), and the first passage to 0 within it exactly: certain if
+                    # the endpoint is >= 0, else with the Brownian-bridge probability
+                    # exp(-x x' / (eps h)); the passage time from the bridge's law
+                    # (_bridge_passage).  The step then ends there, at x = 0.
+                    zok = False
+                    u = m_big if pos + m_big <= n_sub else n_sub - pos
+                    hs = h_big if u == m_big else u * h1
+                    dw = sq_eps * (sq_big if u == m_big else math.sqrt(hs)) * rng_normal(s, 0)
+                    f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
+                    xp = x + f * hs + dw
+                    xn = x + 0.5 * (f + xp * _h(xp, x0, cf, code, pa, invx0, table, tlo, thi)) * hs + dw
+                    cross = xn >= 0.0
+                    if not cross:
+                        arg = x * xn / (eps * hs)
+                        cross = arg < 40.0 and rng_uniform(s, 0) < math.exp(-arg)
+                    if cross:
+                        tau = _bridge_passage(-x, abs(xn) / hs, 2.0 * eps, hs, s, 0)
+                        hs = tau
+                        u = tau / h1
+                        xn = 0.0
                 else:
                     # y = 1 near x = 0 (a pause): the noise sqrt(2 (b x+ + eps)) has a kink at
                     # x = 0.  Away from it the step grows with the distance d to the kink
@@ -645,20 +698,21 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                         d = math.sqrt((x + e_shift) * twob) - z0
                     qq = d * d * inv_k2h1  # (d / KAPPA)^2 / h1, without a division on the step's chain
                     u = m_big if qq >= m_big else int(qq)
-                    if u > n_sub - pos:
-                        u = n_sub - pos
-                    if u <= 1:
+                    if u < 1:
                         u = 1
+                    if u > n_sub - pos:
+                        u = n_sub - pos  # (fractional after a step that ended at a passage time)
                     hs = u * h1
+                    sqh = sq_tab[int(u)] if u == int(u) else math.sqrt(hs)
                     xn = math.nan
                     if u > 1 and x <= 0.0:
-                        dw = sq_eps * sq_tab[u] * rng_normal(s, 0)
+                        dw = sq_eps * sqh * rng_normal(s, 0)
                         f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
                         xp = x + f * hs + dw
                         xn = x + 0.5 * (f + xp * _h(xp, x0, cf, code, pa, invx0, table, tlo, thi)) * hs + dw
                     elif u > 1:
                         zs = math.sqrt((x + e_shift) * twob)
-                        dw = sq_tab[u] * rng_normal(s, 0)
+                        dw = sqh * rng_normal(s, 0)
                         mu = _mu_z(zs, e_shift, b_half, invb, x0, cf, code, pa, invx0, table, tlo, thi)
                         zp = zs + mu * hs + dw
                         if zp > 0.0:
@@ -669,10 +723,11 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                         if math.isnan(xn):
                             u = 1
                             hs = h1
+                            sqh = sq_tab[1]
                     if math.isnan(xn):
                         f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
                         v = (b * x if x > 0.0 else 0.0) + eps
-                        xn = x + f * hs + math.sqrt(2.0 * v) * sq_tab[u] * rng_normal(s, 0)
+                        xn = x + f * hs + math.sqrt(2.0 * v) * sqh * rng_normal(s, 0)
                 t0 = frame * fdt + pos * h1
                 steps += 1
                 pos += u

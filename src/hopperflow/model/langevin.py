@@ -46,6 +46,8 @@ SCHEMES = ("cir", "em")
 EVENT_MODES = ("segments", "thresholds")
 #: The step far from x = 0 (see ``docs/langevin.md``); a module setting for convergence studies.
 _FAR_STEP = K.FAR_TAYLOR
+#: The step in pauses below x = 0 (see ``docs/langevin.md``); a module setting for convergence studies.
+_PAUSE_STEP = K.PAUSE_BROWNIAN
 #: Euler-Maruyama runs on the interleaved-lane kernel (a module setting for tests and benchmarks).
 _EM_LANES = True
 
@@ -205,6 +207,7 @@ def _settings_vector(params, *, fps, dt, pause_substeps, t_max, scheme, seg, sto
     S[K.S_TABHI] = _TAB_HI
     S[K.S_EVMODE] = K.EV_FRAMES
     S[K.S_FAR] = _FAR_STEP
+    S[K.S_PAUSE] = _PAUSE_STEP
     return S, h0
 
 
