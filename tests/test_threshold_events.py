@@ -106,4 +106,4 @@ def test_threshold_options_are_validated():
         simulate(PRESET, 5, seed=1, events="crossings")
     with pytest.raises(ParameterError, match="end_quiet"):
         simulate(PRESET, 5, seed=1, events="thresholds", min_pause=2.0, end_quiet=1.0)
-    assert default_step(PRESET, events="thresholds")[0] == pytest.approx(default_step(PRESET)[0] / 4)
+    assert default_step(PRESET, events="thresholds")[0] == pytest.approx(default_step(PRESET)[0] / 8)

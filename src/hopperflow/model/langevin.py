@@ -84,36 +84,37 @@ def default_step(params: LangevinParams, *, fps: float = 130.0, scheme: str = "c
     events : {'segments', 'thresholds'}
         The event definitions (see :func:`simulate`): threshold crossings of x are more sensitive
         to the step than the segmentation of the five-frame smoothed mass, so they get a step
-        four times smaller.
+        eight times smaller.
 
     Returns
     -------
     dt : float
-        The (large) step, s: tau0 / 16 for the default scheme (tau0 / 160 for EM), tau0 / 64
-        with ``events='thresholds'``, at most one frame.
+        The (large) step, s: tau0 / 8 for the default scheme (tau0 / 160 for EM), tau0 / 64
+        with ``events="thresholds"`` (tau0 / 1280 for EM), at most one frame.
     pause_substeps : int
-        Fine sub-steps per large step for pauses (y = 1 near x = 0): 4, so the finest step,
-        used next to the kink of the noise at x = 0, is tau0 / 64.
+        Fine sub-steps per large step in pauses above the kink of the noise at x = 0 (y = 1,
+        0 <= x): 4, so the finest step, used next to the kink, is dt / 4.
 
     Notes
     -----
-    The choices keep p, tau_F, tau_P and the mean clogging time within 1% of their dt -> 0
-    limits for parameters like the paper's (delta_tilde ~ 0.075); see ``docs/langevin.md`` and
-    ``benchmarks/bench_langevin.py`` for the measured convergence.
+    The choices keep p, tau_F, tau_P, m_F and the mean clogging time within 1% of their dt -> 0
+    limits for parameters like the paper's (delta_tilde ~ 0.075): at tau0 / 8 the measured
+    departures are below 0.4% (200,000-flow runs, ``docs/langevin.md``; rerun them with
+    ``benchmarks/bench_langevin.py --convergence``).
 
     Examples
     --------
     >>> p = LangevinParams.from_delta_tilde(x0=90.0, tau0=0.02, delta_tilde=0.075, eps=60.0, r0=10.0, r1=15.0)
     >>> dt, m = default_step(p)
     >>> round(dt, 6), m
-    (0.00125, 4)
+    (0.0025, 4)
     """
     frame = 1.0 / fps
     if events not in EVENT_MODES:
         raise ParameterError(f"parameter 'events' must be one of {', '.join(EVENT_MODES)}, got {events!r}")
-    refine = 4.0 if events == "thresholds" else 1.0
+    refine = 8.0 if events == "thresholds" else 1.0
     if scheme == "cir":
-        return min(params.tau0 / (16.0 * refine), frame), 4
+        return min(params.tau0 / (8.0 * refine), frame), 4
     if scheme == "em":
         return min(params.tau0 / (160.0 * refine), frame), 1
     raise ParameterError(f"parameter 'scheme' must be one of {', '.join(SCHEMES)}, got {scheme!r}")
