@@ -553,6 +553,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
     for k in range(m_big + 1):
         sq_tab[k] = math.sqrt(k * h1)
     sq_eps = math.sqrt(2.0 * eps)
+    sq2h = math.sqrt(2.0 * h_big)  # Euler-Maruyama: sqrt(2 v h) = sqrt(v) sqrt(2 h), one root on the chain
     xb = S[S_XB]
     w_zero = S[S_WZERO]
     l_min = int(S[S_LMIN])
@@ -631,7 +632,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                 if em:
                     f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
                     v = (b * x if x > 0.0 else 0.0) + eps * y
-                    xn = x + f * hs + math.sqrt(2.0 * v * hs) * rng_normal(s, 0)
+                    xn = x + f * hs + math.sqrt(v) * sq2h * rng_normal(s, 0)
                     zok = False
                 elif y == 0 or x + e_shift >= xb:
                     xn = math.nan
@@ -937,6 +938,7 @@ def run_em_lanes(lo, hi, lanes, gid0, key0, key1, P, S, table, start, o_start, o
     n_sub = int(S[S_NSUB])
     h1 = 1.0 / (fps * n_sub)
     hs = int(S[S_M]) * h1  # the scalar kernel's big step (one fine sub-step for EM)
+    sq2h = math.sqrt(2.0 * hs)
     w_zero = S[S_WZERO]
     l_min = int(S[S_LMIN])
     l_end = int(S[S_LEND])
@@ -974,9 +976,8 @@ def run_em_lanes(lo, hi, lanes, gid0, key0, key1, P, S, table, start, o_start, o
                 y = ly[i]
                 f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
                 v = (b * x if x > 0.0 else 0.0) + eps * y
-                xn = x + f * hs + math.sqrt(2.0 * v * hs) * rng_normal(rs, so)
+                xn = x + f * hs + math.sqrt(v) * sq2h * rng_normal(rs, so)
                 lm[i] += 0.5 * (x + xn) * hs
-                lsteps[i] += 1
                 rc = lrc[i]
                 rn = _rate(xn, y, r0u, r1u, r10)
                 hz = 0.5 * (rc + rn) * hs
@@ -1006,11 +1007,14 @@ def run_em_lanes(lo, hi, lanes, gid0, key0, key1, P, S, table, start, o_start, o
                     lm[i] -= 0.5 * xn * hs  # the continuous path stops at x = 0
                     xn = 0.0
                     labs[i] = True
+                    lsteps[i] += _k + 1  # the steps of this frame, up to the clog
                 lx[i] = xn
         for i in range(lanes):
             row = lrow[i]
             if row < 0:
                 continue
+            if not labs[i]:
+                lsteps[i] += n_sub  # a whole frame of steps (one with the clog was counted there)
             g = gs[i]
             frame = lframe[i] + 1
             lframe[i] = frame
