@@ -17,6 +17,7 @@ Run as ``python benchmarks/bench_langevin.py [--flows N] [--convergence] [--sens
 from __future__ import annotations
 
 import argparse
+import math
 import tempfile
 import time
 from pathlib import Path
@@ -92,9 +93,12 @@ def steps_per_second(params, numpy_rate):
             if threads > numba.config.NUMBA_NUM_THREADS:
                 continue
             simulate(params, 20, seed=0, scheme=scheme, dt=dt, n_threads=threads)
-            t, c = time.perf_counter(), time.process_time()
-            r = simulate(params, n, seed=3, scheme=scheme, dt=dt, n_threads=threads)
-            el, cpu = time.perf_counter() - t, time.process_time() - c
+            # best of three: on a shared machine the fastest repeat is the one least disturbed
+            el = cpu = math.inf
+            for _ in range(3):
+                t, c = time.perf_counter(), time.process_time()
+                r = simulate(params, n, seed=3, scheme=scheme, dt=dt, n_threads=threads)
+                el, cpu = min(el, time.perf_counter() - t), min(cpu, time.process_time() - c)
             out[(scheme, threads)] = r.n_steps / el
             out[(scheme, threads, "cpu")] = r.n_steps / cpu
             print(f"numba {scheme:3s} {threads} thread(s): {r.n_steps / el:10.3g} steps/s wall, "

@@ -510,6 +510,26 @@ def _rate(x, y, r0u, r1u, r10):
     return r10 + r1u * x
 
 
+@njit(cache=True, inline="always")
+def _switch(x, xn, y, hz, left, hs, r0u, r1u, r10, s, o):
+    """The hidden mode's switches within a step whose integrated hazard ``hz`` reaches the
+    exponential clock (``left`` of it remains, ``left <= hz``): y switches at that point and the
+    rest of the step runs in the other mode against a fresh clock, so several switches per step are
+    possible when rate * dt is not small.  Returns the new (y, left, rate at xn)."""
+    rem = 1.0
+    while True:
+        rem *= 1.0 - left / hz
+        y = 1 - y
+        left = rng_exponential(s, o)
+        if rem <= 0.0:
+            break
+        hz = 0.5 * (_rate(x, y, r0u, r1u, r10) + _rate(xn, y, r0u, r1u, r10)) * hs * rem
+        if hz < left:
+            left -= hz
+            break
+    return y, left, _rate(xn, y, r0u, r1u, r10)
+
+
 @njit(cache=True, error_model="numpy")
 def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_mass, f_x, f_y, diag):
     """Simulate flow ``gid``; fill its segment rows and (if stored) its frames.
@@ -595,8 +615,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
         x = start[lo, 1] + (2.0 * rng_uniform(s, 0) - 1.0) * start[lo, 2]
         y = int(start[lo, 3])
     diag[5] = y
-    clock = rng_exponential(s, 0)
-    hazard = 0.0
+    left = rng_exponential(s, 0)  # of the exponential clock of the next switch
     rc = _rate(x, y, r0u, r1u, r10)
     z = 0.0
     zok = False  # z is the Lamperti variable of (x, y)
@@ -735,27 +754,14 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                 m_prev = mass
                 mass += 0.5 * (x + xn) * hs
                 # integrated hazard of the current mode over the step (trapezoid) against the
-                # Exp(1) clock; after a switch the rest of the step runs in the other mode, so
-                # several switches per step are possible when rate * dt is not small
+                # Exp(1) clock, of which `left` remains
                 rn = _rate(xn, y, r0u, r1u, r10)
                 hz = 0.5 * (rc + rn) * hs
-                if hazard + hz < clock:
-                    hazard += hz
+                if hz < left:
+                    left -= hz
                 else:
-                    rem = 1.0
-                    while True:
-                        rem *= 1.0 - (clock - hazard) / hz
-                        y = 1 - y
-                        zok = False
-                        hazard = 0.0
-                        clock = rng_exponential(s, 0)
-                        if rem <= 0.0:
-                            break
-                        hz = 0.5 * (_rate(x, y, r0u, r1u, r10) + _rate(xn, y, r0u, r1u, r10)) * hs * rem
-                        if hazard + hz < clock:
-                            hazard += hz
-                            break
-                    rn = _rate(xn, y, r0u, r1u, r10)
+                    y, left, rn = _switch(x, xn, y, hz, left, hs, r0u, r1u, r10, s, 0)
+                    zok = False
                 x_prev = x
                 x = xn
                 rc = rn
@@ -948,7 +954,6 @@ def run_em_lanes(lo, hi, lanes, gid0, key0, key1, P, S, table, start, o_start, o
     ly = np.zeros(lanes, np.int64)
     lm = np.zeros(lanes)
     lclk = np.zeros(lanes)
-    lhaz = np.zeros(lanes)
     lrc = np.zeros(lanes)
     lsteps = np.zeros(lanes, np.int64)
     lframe = np.zeros(lanes, np.int64)
@@ -981,27 +986,13 @@ def run_em_lanes(lo, hi, lanes, gid0, key0, key1, P, S, table, start, o_start, o
                 rc = lrc[i]
                 rn = _rate(xn, y, r0u, r1u, r10)
                 hz = 0.5 * (rc + rn) * hs
-                hazard = lhaz[i]
-                clock = lclk[i]
-                if hazard + hz < clock:
-                    lhaz[i] = hazard + hz
+                left = lclk[i]
+                if hz < left:
+                    lclk[i] = left - hz
                 else:
-                    rem = 1.0
-                    while True:
-                        rem *= 1.0 - (clock - hazard) / hz
-                        y = 1 - y
-                        hazard = 0.0
-                        clock = rng_exponential(rs, so)
-                        if rem <= 0.0:
-                            break
-                        hz = 0.5 * (_rate(x, y, r0u, r1u, r10) + _rate(xn, y, r0u, r1u, r10)) * hs * rem
-                        if hazard + hz < clock:
-                            hazard += hz
-                            break
-                    rn = _rate(xn, y, r0u, r1u, r10)
+                    y, left, rn = _switch(x, xn, y, hz, left, hs, r0u, r1u, r10, rs, so)
                     ly[i] = y
-                    lhaz[i] = hazard
-                    lclk[i] = clock
+                    lclk[i] = left
                 lrc[i] = rn
                 if y == 0 and xn <= 0.0:
                     lm[i] -= 0.5 * xn * hs  # the continuous path stops at x = 0
@@ -1043,7 +1034,6 @@ def run_em_lanes(lo, hi, lanes, gid0, key0, key1, P, S, table, start, o_start, o
             if nxt < hi:
                 lx[i] = 0.0
                 lm[i] = 0.0
-                lhaz[i] = 0.0
                 lsteps[i] = 0
                 lframe[i] = 0
                 lnaft[i] = 0
