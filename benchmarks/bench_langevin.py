@@ -36,17 +36,20 @@ def _fmt(s):
     return "  ".join(f"{k}={s[k]:.4f}+-{s[k + '_se']:.4f}" for k in KEYS)
 
 
-def time_to_solution(params, n_flows, ref_dt, threads):
+def time_to_solution(params, n_flows, ref_dt, threads, repeats=2):
     simulate(params, 50, seed=0)  # compile
     simulate_reference(params, 20, seed=0, dt=1e-3)  # compile the segmentation
-    t, c = time.perf_counter(), time.process_time()
-    ours = simulate(params, n_flows, seed=1, n_threads=threads)
-    t_ours, c_ours = time.perf_counter() - t, time.process_time() - c
-    t, c = time.perf_counter(), time.process_time()
-    ev, steps = simulate_reference(params, n_flows, seed=2, dt=ref_dt, return_steps=True)
-    t_ref, c_ref = time.perf_counter() - t, time.process_time() - c
+    # best of `repeats` for both (the machine is shared: the fastest repeat is the least disturbed)
+    t_ours = c_ours = t_ref = c_ref = math.inf
+    for _ in range(repeats):
+        t, c = time.perf_counter(), time.process_time()
+        ours = simulate(params, n_flows, seed=1, n_threads=threads)
+        t_ours, c_ours = min(t_ours, time.perf_counter() - t), min(c_ours, time.process_time() - c)
+        t, c = time.perf_counter(), time.process_time()
+        ev, steps = simulate_reference(params, n_flows, seed=2, dt=ref_dt, return_steps=True)
+        t_ref, c_ref = min(t_ref, time.perf_counter() - t), min(c_ref, time.process_time() - c)
     dt, m = default_step(params)
-    print(f"== time to solution, {n_flows} flows, events only ({threads} threads) ==")
+    print(f"== time to solution, {n_flows} flows, events only ({threads} threads, best of {repeats}) ==")
     print(f"hopperflow (dt={dt:.2e} s, pause sub-step {dt / m:.2e} s): {t_ours:8.2f} s  "
           f"{ours.n_steps / n_flows:7.0f} steps/flow   {_fmt(ours.summary())}")
     print(f"numpy EM   (dt={ref_dt:.2e} s)                       : {t_ref:8.2f} s  "
@@ -74,12 +77,14 @@ def numpy_full_width_rate(params, dt, width=8192, n_steps=400, seed=0) -> float:
                    k_max=int(round(600.0 * 130.0)), width=width)
     frames = max(1, -(-n_steps // slots.n_sub))
     slots.frame()  # warm up
-    s0, c = slots.steps, time.process_time()
-    for _ in range(frames):
-        slots.frame()
-    cpu = time.process_time() - c
+    best = 0.0
+    for _ in range(3):  # best of three, as for the kernels
+        s0, c = slots.steps, time.process_time()
+        for _ in range(frames):
+            slots.frame()
+        best = max(best, (slots.steps - s0) / (time.process_time() - c))
     assert slots.next_id < slots.n_flows and slots.w == width
-    return (slots.steps - s0) / cpu
+    return best
 
 
 def steps_per_second(params, numpy_rate):
