@@ -530,6 +530,85 @@ def _switch(x, xn, y, hz, left, hs, r0u, r1u, r10, s, o):
     return y, left, _rate(xn, y, r0u, r1u, r10)
 
 
+@njit(cache=True, inline="always")
+def _heun_z(z, dw, hs, shift, b_half, invb, x0, cf, code, pa, invx0, table, tlo, thi):
+    """Stochastic Heun step (weak order 2 for additive noise) of the Lamperti variable z; returns
+    the new z, or -1 when the predictor or the corrector leaves z > 0 (the caller falls back)."""
+    mu = _mu_z(z, shift, b_half, invb, x0, cf, code, pa, invx0, table, tlo, thi)
+    zp = z + mu * hs + dw
+    if zp <= 0.0:
+        return -1.0
+    zn = z + 0.5 * (mu + _mu_z(zp, shift, b_half, invb, x0, cf, code, pa, invx0, table, tlo, thi)) * hs + dw
+    return zn if zn > 0.0 else -1.0
+
+
+@njit(cache=True, inline="always")
+def _heun_additive(x, dw, hs, x0, cf, code, pa, invx0, table, tlo, thi):
+    """Stochastic Heun step of x where the noise is additive (y = 1, x < 0); ``dw`` is its noise."""
+    f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
+    xp = x + f * hs + dw
+    return x + 0.5 * (f + xp * _h(xp, x0, cf, code, pa, invx0, table, tlo, thi)) * hs + dw
+
+
+@njit(cache=True, inline="always")
+def _em_x(x, y, hs, sq2h, zn, b, eps, x0, cf, code, pa, invx0, table, tlo, thi):
+    """Euler-Maruyama step of x with the standard normal ``zn`` (sq2h = sqrt(2 hs)): one
+    implementation for the one-trajectory and the interleaved kernels, which must agree bit for bit."""
+    f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
+    v = (b * x if x > 0.0 else 0.0) + eps * y
+    return x + f * hs + math.sqrt(v) * sq2h * zn
+
+
+@njit(cache=True, inline="always")
+def _start_state(s, o, start, x0, r0u, r1u, r10):
+    """Initial (x, y) of a flow: x = x0 with y from the flow-state balance
+    P(y = 1) = gamma_0 / (gamma_0 + gamma_1) at x0, or a draw from the tabulated start
+    distribution ``start`` (rows cdf, x, half width, y)."""
+    if start.shape[0] == 0:
+        g0 = _rate(x0, 0, r0u, r1u, r10)
+        g1 = _rate(x0, 1, r0u, r1u, r10)
+        y = 0
+        if g0 > 0.0 and rng_uniform(s, o) * (g0 + g1) <= g0:
+            y = 1
+        return x0, y
+    u = rng_uniform(s, o)
+    lo = 0
+    hi = start.shape[0] - 1
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if start[mid, 0] < u:
+            lo = mid + 1
+        else:
+            hi = mid
+    x = start[lo, 1] + (2.0 * rng_uniform(s, o) - 1.0) * start[lo, 2]
+    return x, int(start[lo, 3])
+
+
+@njit(cache=True, inline="always")
+def _clog_shortcut(g, n_after, l_end, o_start, o_len, o_mass):
+    """After the clog M is constant: once five constant frames are in the window (``n_after``
+    frames pushed since), W = 0 for ever, so a zero-flow run in progress (not a tentative restart)
+    will reach l_end frames.  Emit what pushing those frames would emit, without pushing them;
+    returns the frame at which the flow is then over, or -1 if it is not yet certain."""
+    if n_after < 6 or g[G_INZERO] == 0.0 or g[G_TENT] != 0.0:
+        return -1
+    a = int(g[G_A])
+    fs = int(g[G_FS])
+    _emit(g, fs, a - fs, g[G_MA] - g[G_MFS], o_start, o_len, o_mass)
+    g[G_OVER] = 1.0
+    return a + l_end + 1
+
+
+@njit(cache=True, inline="always")
+def _write_diag(g, diag, steps, frame, absorbed):
+    # diag = n_segments, censored, n_steps, n_frames, absorbed (diag[5], y at start, is set at the start)
+    diag[0] = int(g[G_NSEG])
+    diag[1] = 1 if g[G_CENS] != 0.0 else 0
+    diag[2] = steps
+    diag[3] = frame + 1
+    diag[4] = 1 if absorbed else 0
+
+
 @njit(cache=True, error_model="numpy")
 def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_mass, f_x, f_y, diag):
     """Simulate flow ``gid``; fill its segment rows and (if stored) its frames.
@@ -593,27 +672,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
     d_stop0 = b * max(xs, 0.0)  # diffusion coefficient at the thresholds (without eps y)
     d_rest0 = b * max(xr, 0.0)
 
-    if start.shape[0] == 0:
-        x = x0
-        # y from the flow-state balance at x = x0: P(y = 1) = gamma_0 / (gamma_0 + gamma_1)
-        g0 = _rate(x, 0, r0u, r1u, r10)
-        g1 = _rate(x, 1, r0u, r1u, r10)
-        y = 0
-        if g0 > 0.0 and rng_uniform(s, 0) * (g0 + g1) <= g0:
-            y = 1
-    else:
-        # a draw from a tabulated start distribution: rows (cdf, x, half width, y)
-        u = rng_uniform(s, 0)
-        lo = 0
-        hi = start.shape[0] - 1
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if start[mid, 0] < u:
-                lo = mid + 1
-            else:
-                hi = mid
-        x = start[lo, 1] + (2.0 * rng_uniform(s, 0) - 1.0) * start[lo, 2]
-        y = int(start[lo, 3])
+    x, y = _start_state(s, 0, start, x0, r0u, r1u, r10)
     diag[5] = y
     left = rng_exponential(s, 0)  # of the exponential clock of the next switch
     rc = _rate(x, y, r0u, r1u, r10)
@@ -649,34 +708,23 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                 hs = h_big if u == m_big else u * h1
                 shift = e_shift if y == 1 else 0.0
                 if em:
-                    f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
-                    v = (b * x if x > 0.0 else 0.0) + eps * y
-                    xn = x + f * hs + math.sqrt(v) * sq2h * rng_normal(s, 0)
+                    xn = _em_x(x, y, hs, sq2h, rng_normal(s, 0), b, eps, x0, cf, code, pa, invx0, table, tlo, thi)
                     zok = False
                 elif y == 0 or x + e_shift >= xb:
                     xn = math.nan
                     if x + shift >= xb:
-                        # far from x = 0: stochastic Heun in z (additive noise, weak order 2)
+                        # far from x = 0: in z the noise is additive; a weak order-2 step
                         if not zok:
                             z = math.sqrt((x + shift) * twob)
                         dw = (sq_big if u == m_big else math.sqrt(hs)) * rng_normal(s, 0)
                         if taylor:
                             zn = _taylor_z(z, dw, hs, shift, b, b_half, invb, x0, cf)
-                            if zn > 0.0:
-                                z = zn
-                                zok = True
-                                xn = b_half * zn * zn - shift
-                            zp = -1.0
                         else:
-                            mu = _mu_z(z, shift, b_half, invb, x0, cf, code, pa, invx0, table, tlo, thi)
-                            zp = z + mu * hs + dw
-                        if zp > 0.0:
-                            zn = z + 0.5 * (mu + _mu_z(zp, shift, b_half, invb, x0, cf, code, pa, invx0, table,
-                                                       tlo, thi)) * hs + dw
-                            if zn > 0.0:
-                                z = zn
-                                zok = True
-                                xn = b_half * zn * zn - shift
+                            zn = _heun_z(z, dw, hs, shift, b_half, invb, x0, cf, code, pa, invx0, table, tlo, thi)
+                        if zn > 0.0:
+                            z = zn
+                            zok = True
+                            xn = b_half * zn * zn - shift
                     if math.isnan(xn):
                         k = _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
                         xn = _cir_step(x, shift, hs, k, b, s, 0)
@@ -690,12 +738,8 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                     # exp(-x x' / (eps h)); the passage time from the bridge's law
                     # (_bridge_passage).  The step then ends there, at x = 0.
                     zok = False
-                    u = m_big if pos + m_big <= n_sub else n_sub - pos
-                    hs = h_big if u == m_big else u * h1
                     dw = sq_eps * (sq_big if u == m_big else math.sqrt(hs)) * rng_normal(s, 0)
-                    f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
-                    xp = x + f * hs + dw
-                    xn = x + 0.5 * (f + xp * _h(xp, x0, cf, code, pa, invx0, table, tlo, thi)) * hs + dw
+                    xn = _heun_additive(x, dw, hs, x0, cf, code, pa, invx0, table, tlo, thi)
                     cross = xn >= 0.0
                     if not cross:
                         arg = x * xn / (eps * hs)
@@ -727,20 +771,14 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                     xn = math.nan
                     if u > 1 and x <= 0.0:
                         dw = sq_eps * sqh * rng_normal(s, 0)
-                        f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
-                        xp = x + f * hs + dw
-                        xn = x + 0.5 * (f + xp * _h(xp, x0, cf, code, pa, invx0, table, tlo, thi)) * hs + dw
+                        xn = _heun_additive(x, dw, hs, x0, cf, code, pa, invx0, table, tlo, thi)
                     elif u > 1:
                         zs = math.sqrt((x + e_shift) * twob)
                         dw = sqh * rng_normal(s, 0)
-                        mu = _mu_z(zs, e_shift, b_half, invb, x0, cf, code, pa, invx0, table, tlo, thi)
-                        zp = zs + mu * hs + dw
-                        if zp > 0.0:
-                            zn = zs + 0.5 * (mu + _mu_z(zp, e_shift, b_half, invb, x0, cf, code, pa, invx0, table,
-                                                        tlo, thi)) * hs + dw
-                            if zn > 0.0:
-                                xn = b_half * zn * zn - e_shift
-                        if math.isnan(xn):
+                        zn = _heun_z(zs, dw, hs, e_shift, b_half, invb, x0, cf, code, pa, invx0, table, tlo, thi)
+                        if zn > 0.0:
+                            xn = b_half * zn * zn - e_shift
+                        else:
                             u = 1
                             hs = h1
                             sqh = sq_tab[1]
@@ -748,7 +786,8 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
                         f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
                         v = (b * x if x > 0.0 else 0.0) + eps
                         xn = x + f * hs + math.sqrt(2.0 * v) * sqh * rng_normal(s, 0)
-                t0 = frame * fdt + pos * h1
+                if thr:
+                    t0 = frame * fdt + pos * h1
                 steps += 1
                 pos += u
                 m_prev = mass
@@ -828,17 +867,11 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
             continue
         over = seg_push(g, mass, fps, w_zero, l_min, l_end, m_min, o_start, o_len, o_mass)
         if absorbed and not store and not over:
-            # M is constant from the clog on: once five constant frames are in the window, W = 0
-            # for ever, so a zero-flow run in progress (not a tentative restart) will reach
-            # l_end frames: emit what pushing those frames would emit, without pushing them.
             n_after += 1
-            if n_after >= 6 and g[G_INZERO] != 0.0 and g[G_TENT] == 0.0:
-                a = int(g[G_A])
-                fsf = int(g[G_FS])
-                _emit(g, fsf, a - fsf, g[G_MA] - g[G_MFS], o_start, o_len, o_mass)
-                g[G_OVER] = 1.0
+            f_over = _clog_shortcut(g, n_after, l_end, o_start, o_len, o_mass)
+            if f_over >= 0:
                 over = True
-                frame = a + l_end + 1
+                frame = f_over
     if not over:
         if thr:
             # cut by t_max: the last segment is censored (a run shorter than min_pause so far
@@ -854,11 +887,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
             g[G_CENS] = 1.0
         else:
             seg_finish(g, l_min, o_start, o_len, o_mass)
-    diag[0] = int(g[G_NSEG])
-    diag[1] = 1 if g[G_CENS] != 0.0 else 0
-    diag[2] = steps
-    diag[3] = frame + 1
-    diag[4] = 1 if absorbed else 0
+    _write_diag(g, diag, steps, frame, absorbed)
 
 
 @njit(cache=True, parallel=True)
@@ -896,25 +925,7 @@ def _em_lane_begin(i, row, gid0, key0, key1, rs, gs, start, x0, r0u, r1u, r10, f
     rng_seed(rs, so, key0, key1, gid0 + row)
     g = gs[i]
     g[:] = 0.0
-    if start.shape[0] == 0:
-        x = x0
-        g0 = _rate(x, 0, r0u, r1u, r10)
-        g1 = _rate(x, 1, r0u, r1u, r10)
-        y = 0
-        if g0 > 0.0 and rng_uniform(rs, so) * (g0 + g1) <= g0:
-            y = 1
-    else:
-        u = rng_uniform(rs, so)
-        lo = 0
-        hi = start.shape[0] - 1
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if start[mid, 0] < u:
-                lo = mid + 1
-            else:
-                hi = mid
-        x = start[lo, 1] + (2.0 * rng_uniform(rs, so) - 1.0) * start[lo, 2]
-        y = int(start[lo, 3])
+    x, y = _start_state(rs, so, start, x0, r0u, r1u, r10)
     diag[row, 5] = y
     lx[i] = x
     ly[i] = y
@@ -979,9 +990,7 @@ def run_em_lanes(lo, hi, lanes, gid0, key0, key1, P, S, table, start, o_start, o
                 so = 4 * i
                 x = lx[i]
                 y = ly[i]
-                f = x * _h(x, x0, cf, code, pa, invx0, table, tlo, thi)
-                v = (b * x if x > 0.0 else 0.0) + eps * y
-                xn = x + f * hs + math.sqrt(v) * sq2h * rng_normal(rs, so)
+                xn = _em_x(x, y, hs, sq2h, rng_normal(rs, so), b, eps, x0, cf, code, pa, invx0, table, tlo, thi)
                 lm[i] += 0.5 * (x + xn) * hs
                 rc = lrc[i]
                 rn = _rate(xn, y, r0u, r1u, r10)
@@ -1011,24 +1020,16 @@ def run_em_lanes(lo, hi, lanes, gid0, key0, key1, P, S, table, start, o_start, o
             lframe[i] = frame
             over = seg_push(g, lm[i], fps, w_zero, l_min, l_end, m_min, o_start[row], o_len[row], o_mass[row])
             if labs[i] and not over:
-                # as in _trajectory: a zero-flow run after the clog reaches l_end frames for sure
                 lnaft[i] += 1
-                if lnaft[i] >= 6 and g[G_INZERO] != 0.0 and g[G_TENT] == 0.0:
-                    a = int(g[G_A])
-                    fsf = int(g[G_FS])
-                    _emit(g, fsf, a - fsf, g[G_MA] - g[G_MFS], o_start[row], o_len[row], o_mass[row])
-                    g[G_OVER] = 1.0
+                f_over = _clog_shortcut(g, lnaft[i], l_end, o_start[row], o_len[row], o_mass[row])
+                if f_over >= 0:
                     over = True
-                    lframe[i] = a + l_end + 1
+                    lframe[i] = f_over
             if not over and (frame < k_max or labs[i]):
                 continue
             if not over:
                 seg_finish(g, l_min, o_start[row], o_len[row], o_mass[row])
-            diag[row, 0] = int(g[G_NSEG])
-            diag[row, 1] = 1 if g[G_CENS] != 0.0 else 0
-            diag[row, 2] = lsteps[i]
-            diag[row, 3] = lframe[i] + 1
-            diag[row, 4] = 1 if labs[i] else 0
+            _write_diag(g, diag[row], lsteps[i], lframe[i], labs[i])
             lrow[i] = -1
             live -= 1
             if nxt < hi:
@@ -1048,11 +1049,7 @@ def run_em_lanes(lo, hi, lanes, gid0, key0, key1, P, S, table, start, o_start, o
         _em_lane_begin(0, row, gid0, key0, key1, rs, gs, start, x0, r0u, r1u, r10, fps, w_zero, l_min, l_end,
                        m_min, o_start, o_len, o_mass, diag, lx, ly, lclk, lrc)
         seg_finish(gs[0], l_min, o_start[row], o_len[row], o_mass[row])
-        diag[row, 0] = int(gs[0, G_NSEG])
-        diag[row, 1] = 1 if gs[0, G_CENS] != 0.0 else 0
-        diag[row, 2] = 0
-        diag[row, 3] = 1
-        diag[row, 4] = 0
+        _write_diag(gs[0], diag[row], 0, 0, False)
 
 
 @njit(cache=True, parallel=True)

@@ -34,7 +34,7 @@ from ..errors import ConvergenceError, ParameterError
 from .fokker_planck import FPOperator, _check_reachable, assemble, make_grid
 from .params import LangevinParams
 
-__all__ = ["FirstPassageResult", "first_passage", "default_thresholds", "RESTART_FRACTION"]
+__all__ = ["FirstPassageResult", "first_passage", "default_thresholds", "duration_rules", "RESTART_FRACTION"]
 
 #: Default restart threshold as a fraction of x0: a pause ends when x climbs back to 0.1 x0.
 RESTART_FRACTION = 0.1
@@ -56,6 +56,23 @@ def default_thresholds(params: LangevinParams, x_stop=None, x_restart=None) -> t
     if xr >= params.x0:
         raise ParameterError(f"parameter 'x_restart' ({xr!r} m_L/s) must be below the steady flow rate x0 = {params.x0!r}")
     return xs, xr
+
+
+def duration_rules(min_pause=None, end_quiet=None) -> tuple[float, float]:
+    """The (min_pause, end_quiet) pair in s: defaults 0 (no shortest pause) and infinite (only
+    x = y = 0 is the clog); ``end_quiet`` must exceed ``min_pause``.
+
+    Examples
+    --------
+    >>> duration_rules(), duration_rules(0.1, 5.0)
+    ((0.0, inf), (0.1, 5.0))
+    """
+    t_min = 0.0 if min_pause is None else real("min_pause", min_pause, nonnegative=True)
+    t_end = (math.inf if end_quiet is None or end_quiet == math.inf
+             else real("end_quiet", end_quiet, positive=True))
+    if not t_end > t_min:
+        raise ParameterError(f"parameter 'end_quiet' ({t_end!r} s) must exceed 'min_pause' ({t_min!r} s)")
+    return t_min, t_end
 
 
 @dataclass(frozen=True)
@@ -247,10 +264,7 @@ def first_passage(params: LangevinParams, *, n: int = 2000, x_stop=None, x_resta
     """
     _check_reachable(params)
     xs, xr = default_thresholds(params, x_stop, x_restart)
-    t_min = 0.0 if min_pause is None else real("min_pause", min_pause, nonnegative=True)
-    t_end = math.inf if end_quiet is None else real("end_quiet", end_quiet, positive=True)
-    if not t_end > t_min:
-        raise ParameterError(f"parameter 'end_quiet' ({t_end!r} s) must exceed 'min_pause' ({t_min!r} s)")
+    t_min, t_end = duration_rules(min_pause, end_quiet)
     if start != "x0":
         raise ParameterError(f"parameter 'start' must be 'x0', got {start!r}")
     if y1_fraction is None:

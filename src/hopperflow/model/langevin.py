@@ -374,24 +374,16 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
     t_max = real("t_max", t_max, positive=True)
     if scheme not in SCHEMES:
         raise ParameterError(f"parameter 'scheme' must be one of {', '.join(SCHEMES)}, got {scheme!r}")
-    if events not in EVENT_MODES:
-        raise ParameterError(f"parameter 'events' must be one of {', '.join(EVENT_MODES)}, got {events!r}")
-    dt_default, m_default = default_step(params, fps=fps, scheme=scheme, events=events)
+    dt_default, m_default = default_step(params, fps=fps, scheme=scheme, events=events)  # checks `events`
     dt = dt_default if dt is None else real("dt", dt, positive=True)
     if dt > 1.0 / fps:
         dt = 1.0 / fps
     pause_substeps = m_default if pause_substeps is None else count("pause_substeps", pause_substeps, minimum=1)
     thr = None
     if events == "thresholds":
-        from .first_passage import default_thresholds
+        from .first_passage import default_thresholds, duration_rules
 
-        xs, xr = default_thresholds(params, x_stop, x_restart)
-        t_minp = 0.0 if min_pause is None else real("min_pause", min_pause, nonnegative=True)
-        t_end = (math.inf if end_quiet is None or end_quiet == math.inf
-                 else real("end_quiet", end_quiet, positive=True))
-        if not t_end > t_minp:
-            raise ParameterError(f"parameter 'end_quiet' ({t_end!r} s) must exceed 'min_pause' ({t_minp!r} s)")
-        thr = (xs, xr, t_minp, t_end)
+        thr = (*default_thresholds(params, x_stop, x_restart), *duration_rules(min_pause, end_quiet))
         seg = _segment_settings(fps, w_zero, DEFAULT_MIN_PAUSE, DEFAULT_END_QUIET, min_flow_mass)
     else:
         if x_stop is not None or x_restart is not None:
