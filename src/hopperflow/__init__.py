@@ -10,7 +10,8 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 from .errors import ConvergenceError, DataFileError, HopperflowError, ParameterError, SchemaError
-from .events import EVENT_COLUMNS, flow_rate, segment, summarize_events, validate_events
+from .segmentation import Segmentation, Thresholds
+from .events import EVENT_COLUMNS, event_definition, flow_rate, segment, summarize_events, validate_events
 from .io.events import read_events, write_events
 from .io.mass import read_mass, write_mass
 from .io.series import open_series
@@ -35,6 +36,9 @@ __all__ = [
     "SchemaError",
     "DataFileError",
     "ConvergenceError",
+    "Segmentation",
+    "Thresholds",
+    "event_definition",
     "EVENT_COLUMNS",
     "validate_events",
     "read_events",

@@ -27,7 +27,7 @@ from .errors import ParameterError, SchemaError
 from ._validate import plain
 
 __all__ = ["EVENT_COLUMNS", "KINDS", "validate_events", "empty_events", "segment", "summarize_events",
-           "flow_rate", "DEFAULT_W_ZERO", "DEFAULT_MIN_PAUSE", "DEFAULT_END_QUIET", "DEFAULT_MIN_FLOW_MASS"]
+           "flow_rate", "event_definition", "with_event_definition", "Segmentation", "DEFAULT_W_ZERO", "DEFAULT_MIN_PAUSE", "DEFAULT_END_QUIET", "DEFAULT_MIN_FLOW_MASS"]
 
 #: The required columns of an event table, in order.
 EVENT_COLUMNS: tuple[str, ...] = ("flow_id", "segment", "kind", "start", "duration", "mass")
@@ -198,39 +198,53 @@ def validate_events(events: pd.DataFrame, *, source: str = "events") -> pd.DataF
 # ============================================================================================
 # Segmentation of sampled mass series into events
 # ============================================================================================
-#: Default zero-flow threshold on the flow rate W, m_L/s: a frame whose W (slope of the five-frame
-#: parabola) is below this is a zero-flow frame.  The paper does not give it; 4 m_L/s is about
-#: 5% of the steady flow rate at D = 3.86 d_L, half a small grain (0.49 m_L) per five-frame window
-#: at 130 fps (38 ms), and above the flow-rate jitter of a pause.
-DEFAULT_W_ZERO: float = 4.0
-#: Default shortest pause, s: a zero-flow interval shorter than this, followed by flow, is a
-#: flicker inside the flow, not a pause.  The paper does not give it; 0.1 s is 13 frames at 130 fps.
-DEFAULT_MIN_PAUSE: float = 0.1
-#: The flow is over when no mass passes for this long, s (the experiment's definition).
-DEFAULT_END_QUIET: float = 5.0
-#: Default mass a restart must pass to end a zero-flow interval, m_L.  In the model (and in
-#: experiments, where a stalled arch shifts) a pause has brief spurts of W above the threshold
-#: that pass a fraction of a grain; they are not flow.  3 m_L (three large grains) lies in the
-#: gap between the masses of such spurts (0.1 - 1 m_L) and of real flow segments (10 - 100 m_L).
-DEFAULT_MIN_FLOW_MASS: float = 3.0
+from .segmentation import (DEFAULT_END_QUIET, DEFAULT_MIN_FLOW_MASS, DEFAULT_MIN_PAUSE,  # noqa: E402
+                           DEFAULT_W_ZERO, METADATA_KEY, Segmentation, event_definition_from_dict)
 
 
 def _segment_settings(fps, w_zero, min_pause, end_quiet, min_flow_mass=DEFAULT_MIN_FLOW_MASS) -> dict:
-    from ._validate import real
+    return Segmentation(fps=fps, w_zero=w_zero, min_pause=min_pause, end_quiet=end_quiet,
+                        min_flow_mass=min_flow_mass).settings()
 
-    fps = real("fps", fps, positive=True)
-    min_flow_mass = real("min_flow_mass", min_flow_mass, nonnegative=True)
-    w_zero = real("w_zero", w_zero, positive=True)
-    min_pause = real("min_pause", min_pause, nonnegative=True)
-    end_quiet = real("end_quiet", end_quiet, positive=True)
-    l_min = max(1, int(np.ceil(min_pause * fps - 1e-9)))
-    l_end = max(1, int(np.ceil(end_quiet * fps - 1e-9)))
-    if l_end <= l_min:
-        raise ParameterError(
-            f"parameter 'end_quiet' ({end_quiet} s) must be longer than 'min_pause' ({min_pause} s)"
-        )
-    return {"fps": fps, "w_zero": w_zero, "w_zero_value": w_zero, "min_pause": min_pause,
-            "end_quiet": end_quiet, "l_min": l_min, "l_end": l_end, "min_flow_mass": min_flow_mass}
+
+def resolve_segmentation(segmentation=None, **overrides) -> Segmentation:
+    """The :class:`~hopperflow.segmentation.Segmentation` a function was asked for (private).
+
+    ``segmentation`` (a Segmentation, its dict, or None for the defaults) with the individual
+    keyword values that were given (not None) applied on top; giving both a Segmentation and a
+    conflicting single value is an error.
+    """
+    given = {k: v for k, v in overrides.items() if v is not None}
+    if segmentation is None:
+        return Segmentation(**given)
+    if isinstance(segmentation, dict):
+        segmentation = event_definition_from_dict(segmentation)
+    if not isinstance(segmentation, Segmentation):
+        raise ParameterError(f"parameter 'segmentation' must be a Segmentation, got {type(segmentation).__name__}")
+    clash = [k for k, v in given.items() if getattr(segmentation, k) != float(v)]
+    if clash:
+        raise ParameterError(f"parameter(s) {', '.join(clash)} conflict with the given segmentation "
+                             f"({segmentation.name}); give one or the other")
+    return segmentation
+
+
+def event_definition(events: pd.DataFrame):
+    """The event definition an event table records (``events.attrs``), or None if it does not say.
+
+    Examples
+    --------
+    >>> ev = segment(np.zeros(800), fps=100.0)
+    >>> event_definition(ev).fps
+    100.0
+    """
+    d = getattr(events, "attrs", {}).get(METADATA_KEY)
+    return None if d is None else event_definition_from_dict(d)
+
+
+def with_event_definition(events: pd.DataFrame, definition) -> pd.DataFrame:
+    """Record ``definition`` (a Segmentation or Thresholds) in ``events.attrs``, in place; returns it."""
+    events.attrs[METADATA_KEY] = definition.as_dict()
+    return events
 
 
 def flow_rate(mass, fps: float = 130.0) -> np.ndarray:
@@ -374,9 +388,9 @@ def _as_series_list(series, flow_id, offsets, source):
     return mass, offs, ids
 
 
-def segment(series, *, fps: float = 130.0, w_zero: float = DEFAULT_W_ZERO,
-            min_pause: float = DEFAULT_MIN_PAUSE, end_quiet: float = DEFAULT_END_QUIET,
-            min_flow_mass: float = DEFAULT_MIN_FLOW_MASS, flow_id=None, offsets=None,
+def segment(series, segmentation: Segmentation | None = None, *, fps: float | None = None,
+            w_zero: float | None = None, min_pause: float | None = None, end_quiet: float | None = None,
+            min_flow_mass: float | None = None, flow_id=None, offsets=None,
             source: str = "series") -> pd.DataFrame:
     """Turn sampled ejected-mass series into the event table (flows and pauses).
 
@@ -405,15 +419,18 @@ def segment(series, *, fps: float = 130.0, w_zero: float = DEFAULT_W_ZERO,
         Ejected mass M (m_L) at frames 0, 1, ...: one 1-D series (one flow), a sequence of them,
         a concatenation of them with ``offsets``, or a table with columns ``flow_id, mass`` (and
         optionally ``frame``, which must then be consecutive within a flow).
-    fps : float
-        Frame rate, 1/s.
-    w_zero : float
+    segmentation : Segmentation, optional
+        The event definition (default ``Segmentation()``); the single values below, where given,
+        replace its fields (giving both a Segmentation and a different single value is an error).
+    fps : float, optional
+        Frame rate, 1/s (default 130).
+    w_zero : float, optional
         Zero-flow threshold on W, m_L/s (> 0).
-    min_pause : float
+    min_pause : float, optional
         Shortest pause, s (>= 0).
-    end_quiet : float
+    end_quiet : float, optional
         Quiet time that ends a flow, s (> min_pause).
-    min_flow_mass : float
+    min_flow_mass : float, optional
         Mass a restart must pass to end a zero-flow run, m_L (>= 0; 0 makes any frame with
         W >= w_zero a restart).
     flow_id : int or array_like of int, optional
@@ -426,7 +443,8 @@ def segment(series, *, fps: float = 130.0, w_zero: float = DEFAULT_W_ZERO,
     Returns
     -------
     pandas.DataFrame
-        The event table (:data:`EVENT_COLUMNS` plus ``censored``), in canonical form.
+        The event table (:data:`EVENT_COLUMNS` plus ``censored``), in canonical form; its
+        ``attrs`` record the segmentation (:func:`event_definition`).
 
     Raises
     ------
@@ -447,7 +465,9 @@ def segment(series, *, fps: float = 130.0, w_zero: float = DEFAULT_W_ZERO,
     >>> ev[["kind", "start", "duration", "mass"]].round(2).values.tolist()
     [['flow', 0.0, 1.02, 100.0], ['pause', 1.02, 0.97, 0.0], ['flow', 1.99, 0.53, 50.0]]
     """
-    seg = _segment_settings(fps, w_zero, min_pause, end_quiet, min_flow_mass)
+    definition = resolve_segmentation(segmentation, fps=fps, w_zero=w_zero, min_pause=min_pause,
+                                      end_quiet=end_quiet, min_flow_mass=min_flow_mass)
+    seg = definition.settings()
     mass, offs, ids = _as_series_list(series, flow_id, offsets, source)
     bad = ~np.isfinite(mass)
     if bad.any():
@@ -456,7 +476,7 @@ def segment(series, *, fps: float = 130.0, w_zero: float = DEFAULT_W_ZERO,
         raise SchemaError(f"{source}: flow_id={ids[i]}: mass at frame {pos - offs[i]} is NaN or infinite")
     n = offs.size - 1
     if n == 0:
-        return validate_events(empty_events(censored=True), source=source)
+        return with_event_definition(validate_events(empty_events(censored=True), source=source), definition)
     mass = np.ascontiguousarray(mass)
     parts = []
     for lo in range(0, n, _SEG_CHUNK):
@@ -470,7 +490,8 @@ def segment(series, *, fps: float = 130.0, w_zero: float = DEFAULT_W_ZERO,
             one = _segment_arrays(mass[off[0] + o[0]:off[0] + o[1]], np.array([0, o[1] - o[0]]), seg, int(nseg[i]))
             extra[int(i)] = (one[1], one[2], one[3])
         parts.append(_events_from_arrays(0, nseg, st, ln, ms, cens, seg["fps"], extra=extra, flow_ids=ids[lo:hi]))
-    return parts[0] if len(parts) == 1 else pd.concat(parts, ignore_index=True)
+    out = parts[0] if len(parts) == 1 else pd.concat(parts, ignore_index=True)
+    return with_event_definition(out, definition)
 
 
 #: Flows segmented together, and segment rows kept per flow before a flow is segmented again alone.

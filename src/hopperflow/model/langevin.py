@@ -23,8 +23,8 @@ import pandas as pd
 
 from .._validate import count, real
 from ..errors import ParameterError
-from ..events import (DEFAULT_END_QUIET, DEFAULT_MIN_FLOW_MASS, DEFAULT_MIN_PAUSE, DEFAULT_W_ZERO,
-                      _events_from_arrays, _segment_settings, segment)
+from ..events import _events_from_arrays, resolve_segmentation, segment, with_event_definition
+from ..segmentation import DEFAULT_FPS, Segmentation, Thresholds
 from . import _kernels as K
 from .params import LangevinParams
 
@@ -286,14 +286,14 @@ def _run(gid0, n, keys, P, S, table, start, *, cap, fcap, parallel):
     return o_start, o_len, o_mass, f_mass, f_x, f_y, diag
 
 
-def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = None, fps: float = 130.0,
+def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = None, fps: float | None = None,
              t_max: float = 600.0, scheme: str = "cir", pause_substeps: int | None = None,
-             w_zero: float = DEFAULT_W_ZERO, min_pause: float | None = None,
-             end_quiet: float | None = None, min_flow_mass: float = DEFAULT_MIN_FLOW_MASS,
+             w_zero: float | None = None, min_pause: float | None = None,
+             end_quiet: float | None = None, min_flow_mass: float | None = None,
              series_path=None, first_flow: int = 0,
              chunk_size: int | None = None, n_threads: int | None = None, progress: bool = False,
-             start: str = "x0", events: str = "segments", x_stop: float | None = None,
-             x_restart: float | None = None) -> LangevinResult:
+             start: str = "x0", events="segments", x_stop: float | None = None,
+             x_restart: float | None = None, segmentation: Segmentation | None = None) -> LangevinResult:
     """Simulate an ensemble of flows of the Langevin model and segment them into events.
 
     Each flow starts in steady flow, x = x0, with y = 1 with probability
@@ -313,8 +313,9 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
         Step, s.  Default: :func:`default_step` (chosen so that p, tau_F, tau_P and the mean
         clogging time are within 1% of their dt -> 0 limits).  Rounded down so that a whole
         number of steps fills a frame.
-    fps : float
-        Frame rate of the sampled series, 1/s (default 130, as in the experiment).
+    fps : float, optional
+        Frame rate of the sampled series, 1/s (default: the segmentation's, 130 as in the
+        experiment).
     t_max : float
         Time limit per flow, s; a flow not over by then is reported censored.
     scheme : {'cir', 'em'}
@@ -322,12 +323,12 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
         sub-steps in pauses (default); 'em': plain Euler-Maruyama.
     pause_substeps : int, optional
         Euler-Maruyama sub-steps per step in pauses (CIR scheme only).
-    w_zero, min_pause, end_quiet, min_flow_mass : float
-        Segmentation: zero-flow threshold (m_L/s), shortest pause (s, default 0.1), quiet time
-        that ends a flow (s, default 5), mass a restart must pass (m_L); see
-        :func:`hopperflow.events.segment`.  With ``events='thresholds'`` only ``min_pause``
-        (default 0) and ``end_quiet`` (default infinite) apply, with the meaning of
-        :func:`hopperflow.model.first_passage.first_passage`.
+    w_zero, min_pause, end_quiet, min_flow_mass : float, optional
+        Single fields of the segmentation (zero-flow threshold in m_L/s, shortest pause in s,
+        quiet time that ends a flow in s, mass a restart must pass in m_L) replacing those of
+        ``segmentation``; see :class:`hopperflow.Segmentation`.  With ``events='thresholds'``
+        only ``min_pause`` (default 0) and ``end_quiet`` (default infinite) apply, with the
+        meaning of :func:`hopperflow.model.first_passage.first_passage`.
     series_path : str or os.PathLike, optional
         Also write the sampled series x(t), y(t), M(t) of every flow to this HDF5 file
         (:mod:`hopperflow.io.series`), streamed chunk by chunk.
@@ -343,9 +344,10 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
         Initial state: x = x0 with y from the flow-state balance (default), or (x, y) drawn from
         the quasi-stationary distribution of :func:`hopperflow.model.fokker_planck.quasi_stationary`
         restricted to x >= x0 / 2 (steady flow, not a pause).
-    events : {'segments', 'thresholds'}
-        How the event table is made.  'segments' (default): the sampled mass series is segmented
-        as an experiment's (:func:`hopperflow.events.segment`).  'thresholds': the definitions of
+    events : {'segments', 'thresholds'}, Segmentation or Thresholds
+        How the event table is made.  'segments' (default) or a :class:`hopperflow.Segmentation`:
+        the sampled mass series is segmented as an experiment's (:func:`hopperflow.events.segment`).
+        A :class:`hopperflow.Thresholds` is the same as 'thresholds' with its values.  'thresholds': the definitions of
         the first-passage theory (:func:`hopperflow.model.first_passage.first_passage`), applied
         to the continuous path: a flow ends when x falls to ``x_stop``, a zero-flow interval ends
         as a pause when x climbs to ``x_restart`` (crossings located within the step, with the
@@ -354,6 +356,9 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
     x_stop, x_restart : float, optional
         Thresholds for ``events='thresholds'``, m_L/s (defaults 0 and 0.1 x0, as in
         :func:`hopperflow.model.first_passage.default_thresholds`).
+    segmentation : Segmentation, optional
+        The event definition of ``events='segments'`` (default ``Segmentation()``, the
+        laboratory's); the event table's ``attrs`` record it.
 
     Returns
     -------
@@ -370,7 +375,23 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
         raise ParameterError(f"parameter 'params' must be a LangevinParams, got {type(params).__name__}")
     n_flows = count("n_flows", n_flows, minimum=1)
     first_flow = count("first_flow", first_flow, minimum=0)
-    fps = real("fps", fps, positive=True)
+    if isinstance(events, Segmentation):
+        if segmentation is not None and segmentation != events:
+            raise ParameterError("give the segmentation once, as 'events' or as 'segmentation'")
+        segmentation, events = events, "segments"
+    elif isinstance(events, Thresholds):
+        if x_stop is not None or x_restart is not None or min_pause is not None or end_quiet is not None:
+            raise ParameterError("give the thresholds once, as a Thresholds or as single values")
+        x_stop, x_restart, min_pause, end_quiet = events.x_stop, events.x_restart, events.min_pause, events.end_quiet
+        events = "thresholds"
+    if events == "thresholds" and segmentation is not None:
+        raise ParameterError("parameter 'segmentation' applies only with events='segments'")
+    if events == "segments":
+        definition = resolve_segmentation(segmentation, fps=fps, w_zero=w_zero, min_pause=min_pause,
+                                          end_quiet=end_quiet, min_flow_mass=min_flow_mass)
+        fps = definition.fps
+    else:
+        fps = DEFAULT_FPS if fps is None else real("fps", fps, positive=True)
     t_max = real("t_max", t_max, positive=True)
     if scheme not in SCHEMES:
         raise ParameterError(f"parameter 'scheme' must be one of {', '.join(SCHEMES)}, got {scheme!r}")
@@ -384,12 +405,12 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
         from .first_passage import default_thresholds, duration_rules
 
         thr = (*default_thresholds(params, x_stop, x_restart), *duration_rules(min_pause, end_quiet))
-        seg = _segment_settings(fps, w_zero, DEFAULT_MIN_PAUSE, DEFAULT_END_QUIET, min_flow_mass)
+        definition = Thresholds(x_stop=thr[0], x_restart=thr[1], min_pause=thr[2], end_quiet=thr[3])
+        seg = resolve_segmentation(None, fps=fps, w_zero=w_zero, min_flow_mass=min_flow_mass).settings()
     else:
         if x_stop is not None or x_restart is not None:
             raise ParameterError("parameters 'x_stop' and 'x_restart' apply only with events='thresholds'")
-        seg = _segment_settings(fps, w_zero, DEFAULT_MIN_PAUSE if min_pause is None else min_pause,
-                                DEFAULT_END_QUIET if end_quiet is None else end_quiet, min_flow_mass)
+        seg = definition.settings()
     keys = _keys(seed)
     P, table = _param_vector(params)
     start_table = _start_table(params, start)
@@ -410,6 +431,7 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
         S[K.S_XSTOP], S[K.S_XRESTART], S[K.S_TMINP], S[K.S_TEND] = thr
         settings.update(w_zero=None, min_flow_mass=None, x_stop=thr[0], x_restart=thr[1], min_pause=thr[2],
                         end_quiet=thr[3])
+    settings["event_definition"] = definition.as_dict()
 
     writer_cm = contextlib.nullcontext(None)
     if store:
@@ -463,6 +485,7 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
         if bar is not None:
             bar.close()
     events = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
+    with_event_definition(events, definition)
     return LangevinResult(events=events, n_flows=n_flows, n_censored=n_cens, n_steps=n_steps,
                           settings=settings, params=params)
 
