@@ -10,6 +10,7 @@ import click
 
 from ..errors import DataFileError
 from ._common import echo_json, echo_table
+from ._events import event_options
 from ._params import params_options
 
 _EVENT_SUFFIXES = {".parquet", ".pq", ".csv"}
@@ -27,43 +28,19 @@ def _check_output(path: Path, suffixes: set[str] | None, what: str) -> None:
         raise DataFileError(f"{path}: unknown {what} format {path.suffix!r} (use {', '.join(sorted(suffixes))})")
 
 
-def _segmentation_options(func):
-    from ..events import DEFAULT_END_QUIET, DEFAULT_MIN_FLOW_MASS, DEFAULT_MIN_PAUSE, DEFAULT_W_ZERO
-
-    func = click.option("--end-quiet", type=float, default=None,
-                        help=f"A flow is over after this long without flow, s (default {DEFAULT_END_QUIET:g}; "
-                             "with --events thresholds: no limit).")(func)
-    func = click.option("--min-flow-mass", type=float, default=DEFAULT_MIN_FLOW_MASS, show_default=True,
-                        help="Mass a restart must pass to end a zero-flow interval, m_L.")(func)
-    func = click.option("--min-pause", type=float, default=None,
-                        help=f"Shortest pause, s (default {DEFAULT_MIN_PAUSE:g}; with --events thresholds: 0).")(func)
-    func = click.option("--w-zero", type=float, default=DEFAULT_W_ZERO, show_default=True,
-                        help="Zero-flow threshold on the flow rate, m_L/s.")(func)
-    return func
-
-
 @click.command("simulate")
 @params_options
 @click.option("--flows", "n_flows", type=int, default=1000, show_default=True, help="Number of flows.")
 @click.option("--seed", type=int, default=1, show_default=True, help="Seed of the ensemble.")
 @click.option("--dt", type=float, default=None,
               help="Step, s (default: chosen so that p, tau_F, tau_P, <T> are within 1% of dt -> 0).")
-@click.option("--fps", type=float, default=130.0, show_default=True, help="Frame rate of the series, 1/s.")
 @click.option("--t-max", type=float, default=600.0, show_default=True,
               help="Time limit per flow, s; flows cut by it are reported censored.")
 @click.option("--scheme", type=click.Choice(["cir", "em"]), default="cir", show_default=True,
               help="Integration scheme (em: plain Euler-Maruyama).")
 @click.option("--start", type=click.Choice(["x0", "qsd"]), default="x0", show_default=True,
               help="Initial state: x = x0, or the flowing part of the quasi-stationary state.")
-@_segmentation_options
-@click.option("--events", "events", type=click.Choice(["segments", "thresholds"]), default="segments",
-              show_default=True,
-              help="Event definitions: segmentation of the sampled mass (as an experiment) or the "
-                   "threshold crossings of x of the first-passage theory (as 'hopperflow predict').")
-@click.option("--x-stop", type=float, default=None,
-              help="With --events thresholds: a flow ends when x falls to this, m_L/s (default 0).")
-@click.option("--x-restart", type=float, default=None,
-              help="With --events thresholds: a pause ends when x climbs to this, m_L/s (default 0.1 x0).")
+@event_options
 @click.option("--out", "out", type=click.Path(dir_okay=False), required=True,
               help="Event table to write (.parquet or .csv).")
 @click.option("--series", "series", type=click.Path(dir_okay=False), default=None,
@@ -72,8 +49,8 @@ def _segmentation_options(func):
 @click.option("--progress/--no-progress", default=None,
               help="Show a progress bar (default: when stderr is a terminal).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def simulate_cmd(params, n_flows, seed, dt, fps, t_max, scheme, start, w_zero, min_pause, min_flow_mass,
-                 end_quiet, events, x_stop, x_restart, out, series, threads, progress, as_json):
+def simulate_cmd(params, n_flows, seed, dt, t_max, scheme, start, definition, definition_given, out, series,
+                 threads, progress, as_json):
     """Simulate an ensemble of flows of the Langevin model and write its event table."""
     from ..io.events import write_events
     from ..model.langevin import simulate
@@ -82,17 +59,17 @@ def simulate_cmd(params, n_flows, seed, dt, fps, t_max, scheme, start, w_zero, m
     _check_output(out, _EVENT_SUFFIXES, "event-table")
     if series is not None:
         _check_output(Path(series), None, "series")
-    res = simulate(params, n_flows, seed=seed, dt=dt, fps=fps, t_max=t_max, scheme=scheme, w_zero=w_zero,
-                   min_pause=min_pause, min_flow_mass=min_flow_mass, end_quiet=end_quiet,
-                   series_path=series, n_threads=threads, start=start, events=events, x_stop=x_stop,
-                   x_restart=x_restart,
+    res = simulate(params, n_flows, seed=seed, dt=dt, t_max=t_max, scheme=scheme, series_path=series,
+                   n_threads=threads, start=start, events=definition,
                    progress=sys.stderr.isatty() if progress is None else progress)
+    events = definition.kind if definition.kind == "thresholds" else "segments"
     write_events(res.events, out)
     s = res.summary()
     summary = {"n_flows": res.n_flows, "n_censored": res.n_censored, "n_pauses": s["n_pauses"],
                "p": s["p"], "tau_f": s["tau_f"], "tau_p": s["tau_p"], "m_f": s["m_f"],
                "mean_clog_time": s["mean_clog_time"], "dt": res.settings["dt"], "n_steps": res.n_steps,
-               "events": events, "out": str(out), "series": series}
+               "events": events, "event_definition": res.settings["event_definition"], "out": str(out),
+               "series": series}
     if events == "thresholds":
         summary.update(x_stop=res.settings["x_stop"], x_restart=res.settings["x_restart"])
     if as_json:

@@ -8,6 +8,7 @@ import numpy as np
 
 from ..errors import DataFileError, ParameterError
 from ._common import echo_json, echo_table
+from ._events import event_options
 from ._params import params_options
 
 __all__ = ["COMMANDS"]
@@ -66,25 +67,55 @@ def qsd(params, n, x_stop, x_restart, min_pause, end_quiet, density_path, as_jso
 
 @click.command("predict")
 @params_options
+@event_options
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the prediction's simulation.")
+@click.option("--precision", type=float, default=0.006, show_default=True,
+              help="Relative standard error to reach on each statistic (segmented events).")
+@click.option("--max-flows", type=int, default=400_000, show_default=True,
+              help="Largest ensemble the prediction may simulate, flows.")
 @_GRID
-@_thresholds
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
-def predict(params, n, x_stop, x_restart, min_pause, end_quiet, as_json):
-    """Event statistics p, tau_F, tau_P, m_F and <T> from the first-passage equations."""
-    from ..model.first_passage import first_passage
+def predict(params, definition, definition_given, seed, precision, max_flows, n, as_json):
+    """The statistics a laboratory will measure: p, tau_F, tau_P, m_F, <T>, pause shares, back-flow.
 
-    fp = first_passage(params, n=n, x_stop=x_stop, x_restart=x_restart, min_pause=min_pause, end_quiet=end_quiet)
-    out = {"p": fp.p, "tau_f": fp.tau_f, "tau_p": fp.tau_p, "m_f": fp.m_f, "mean_clog_time": fp.mean_clog_time,
-           "mean_pauses": fp.mean_pauses, "mean_mass": fp.mean_mass, "mean_absorption_time": fp.mean_absorption_time,
-           "x_stop": fp.x_stop, "x_restart": fp.x_restart}
-    if as_json:
-        # the statistics belong to threshold events on x, not to the segmentation of sampled series
-        echo_json({**out, "event_definition": "threshold (a flow ends when x reaches x_stop, a pause when x "
-                                              "climbs back to x_restart); see docs/calibration.md"})
-    else:
+    By default for the laboratory's segmentation of the mass series (a Monte Carlo estimate with
+    standard errors); with --events thresholds the first-passage equations' threshold events.
+    """
+    from ..model.predict import STATISTICS, predict as run_predict
+
+    if definition.kind == "thresholds":
+        from ..model.first_passage import first_passage
+
+        fp = first_passage(params, n=n, x_stop=definition.x_stop, x_restart=definition.x_restart,
+                           min_pause=definition.min_pause, end_quiet=definition.end_quiet)
+        from ..segmentation import Thresholds
+
+        definition = Thresholds(x_stop=fp.x_stop, x_restart=fp.x_restart, min_pause=definition.min_pause,
+                                end_quiet=definition.end_quiet)
+        out = {"p": fp.p, "tau_f": fp.tau_f, "tau_p": fp.tau_p, "m_f": fp.m_f, "mean_clog_time": fp.mean_clog_time,
+               "mean_pauses": fp.mean_pauses, "mean_mass": fp.mean_mass,
+               "mean_absorption_time": fp.mean_absorption_time, "x_stop": fp.x_stop, "x_restart": fp.x_restart,
+               "event_definition": {**definition.as_dict(), "name": definition.name},
+               "method": "first-passage (backward) equations"}
         units = {"tau_f": "s", "tau_p": "s", "m_f": "m_L", "mean_clog_time": "s", "mean_mass": "m_L",
                  "mean_absorption_time": "s", "x_stop": "m_L/s", "x_restart": "m_L/s"}
-        echo_table([(k, v, units.get(k, "")) for k, v in out.items()])
+        if as_json:
+            echo_json(out)
+        else:
+            echo_table([(k, v, units.get(k, "")) for k, v in out.items() if k not in ("event_definition", "method")]
+                       + [("event definition", definition.name, "")])
+        return 0
+    pr = run_predict(params, definition, seed=seed, rel_precision=precision, max_flows=max_flows)
+    out = pr.as_dict()
+    if as_json:
+        echo_json(out)
+        return 0
+    rows = [(k, f"{pr.values[k]:.5g} +- {pr.stderr[k]:.2g}", u) for k, u in STATISTICS.items()]
+    bf = pr.backflow
+    rows += [("pause mass median", bf["pause_mass_median"], "m_L"), ("pause mass 1st pct", bf["pause_mass_p01"], "m_L"),
+             (f"frames with W < {bf['w_below']:g} m_L/s", bf["frac_frames_backflow"], ""),
+             ("flows simulated", pr.n_flows, ""), ("event definition", definition.name, "")]
+    echo_table(rows)
     return 0
 
 
@@ -108,17 +139,56 @@ def _read_histogram(path):
     return np.concatenate([lo, hi[-1:]]), df["count"].to_numpy(float)
 
 
+def _read_stats(path, outlet):
+    """Targets, their errors, the outlet and the event definition from ``hopperflow stats --json``."""
+    import json
+
+    from ..segmentation import event_definition_from_dict
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise DataFileError(f"{path}: no such file") from None
+    except (ValueError, UnicodeDecodeError):
+        raise DataFileError(f"{path}: not JSON (expected the output of 'hopperflow stats --json')") from None
+    groups = data.get("groups") if isinstance(data, dict) else None
+    if not isinstance(groups, list) or not groups:
+        raise DataFileError(f"{path}: no 'groups' (expected the output of 'hopperflow stats --json')")
+    if len(groups) > 1:
+        sizes = [g.get("outlet_width_dl") for g in groups]
+        if outlet is None:
+            raise ParameterError(f"{path}: {len(groups)} outlet sizes ({', '.join(map(str, sizes))} d_L); "
+                                 "choose one with --outlet")
+        match = [g for g in groups if g.get("outlet_width_dl") is not None and abs(g["outlet_width_dl"] - outlet) < 1e-9]
+        if not match:
+            raise ParameterError(f"{path}: no group with outlet width {outlet:g} d_L (have {', '.join(map(str, sizes))})")
+        group = match[0]
+    else:
+        group = groups[0]
+    try:
+        par = group["parameters"]
+        targets = {k: float(par[k]["estimate"]) for k in ("p", "tau_f", "tau_p", "m_f")}
+        errors = {k: float(par[k]["stderr"]) for k in ("p", "tau_f", "tau_p", "m_f")}
+    except (KeyError, TypeError, ValueError):
+        raise DataFileError(f"{path}: a group lacks parameters p, tau_f, tau_p, m_f with estimate and stderr") from None
+    raw = data.get("event_definition")
+    definition = None if raw is None else event_definition_from_dict(raw, source=f"{path} event_definition")
+    return targets, errors, group.get("outlet_width_dl"), definition
+
+
 @click.command("calibrate")
-@click.option("--p", "p", type=float, required=True, help="Clog probability of a zero-flow interval.")
-@click.option("--tau-f", type=float, required=True, help="Mean flow duration, s.")
-@click.option("--tau-p", type=float, required=True, help="Mean pause duration, s.")
-@click.option("--m-f", type=float, required=True, help="Mean mass per flow, m_L.")
+@click.option("--p", "p", type=float, default=None, help="Clog probability of a zero-flow interval.")
+@click.option("--tau-f", type=float, default=None, help="Mean flow duration, s.")
+@click.option("--tau-p", type=float, default=None, help="Mean pause duration, s.")
+@click.option("--m-f", type=float, default=None, help="Mean mass per flow, m_L.")
+@click.option("--from-stats", "stats_path", type=click.Path(dir_okay=False), default=None,
+              help="Take the targets, their errors and the event definition from 'hopperflow stats --json' output.")
 @click.option("--delta-tilde", type=float, default=None, help="Dimensionless noise delta tau0/x0^2.")
 @click.option("--outlet", type=float, default=None,
               help="Outlet size D/d_L instead of --delta-tilde: delta_tilde = 1/(a D^2).")
 @click.option("--law-a", type=float, default=0.89, show_default=True, help="Coefficient a of the outlet law.")
 @click.option("--delta-tilde-error", type=float, default=0.0, show_default=True,
-              help="Standard error of delta_tilde (propagated).")
+              help="Standard error of delta_tilde (propagated; --events thresholds).")
 @click.option("--n-trajectories", type=int, default=None,
               help="Number of measured flows-until-clog: standard errors from counting statistics.")
 @click.option("--errors", "errors_text", default=None,
@@ -127,21 +197,47 @@ def _read_histogram(path):
               help="(r0 + r1) tau_F, the hidden mode's switching speed; 0 to fit it from --histogram.")
 @click.option("--histogram", "histogram_path", type=click.Path(dir_okay=False), default=None,
               help="Measured flow-rate histogram, CSV with columns lo, hi, count (m_L/s).")
-@_thresholds
-@click.option("--n", "n", type=int, default=1000, show_default=True, help="Grid nodes during the fit.")
+@event_options
+@click.option("--flows", "n_flows", type=int, default=20_000, show_default=True,
+              help="Flows per simulation of the calibration iteration (segmented events).")
+@click.option("--validation-flows", type=int, default=60_000, show_default=True,
+              help="Flows of the independent validation ensemble (segmented events).")
+@click.option("--seed", type=int, default=7, show_default=True, help="Seed of the calibration (segmented events).")
+@click.option("--n", "n", type=int, default=1000, show_default=True, help="Grid nodes of the first-passage fit.")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), required=True, help="PARAMS.toml to write.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
-def calibrate_cmd(p, tau_f, tau_p, m_f, delta_tilde, outlet, law_a, delta_tilde_error, n_trajectories, errors_text,
-                  switching, histogram_path, x_stop, x_restart, min_pause, end_quiet, n, out_path, as_json):
-    """Find Langevin parameters reproducing measured (p, tau_F, tau_P, m_F); writes PARAMS.toml."""
+def calibrate_cmd(p, tau_f, tau_p, m_f, stats_path, delta_tilde, outlet, law_a, delta_tilde_error, n_trajectories,
+                  errors_text, switching, histogram_path, definition, definition_given, n_flows, validation_flows, seed,
+                  n, out_path, as_json):
+    """Find Langevin parameters that reproduce measured (p, tau_F, tau_P, m_F); writes PARAMS.toml.
+
+    By default the targets mean the laboratory's segmentation of the mass series, and the
+    parameters are found on the segmented simulator and checked on an independent ensemble;
+    --events thresholds fits the first-passage statistics instead (fast, a different definition).
+    """
     from ..fit.calibrate import calibrate, count_errors
     from ..fit.outlet import delta_tilde_from_outlet
+    from ..segmentation import check_same_definition
 
+    errors = None
+    if stats_path is not None:
+        if any(v is not None for v in (p, tau_f, tau_p, m_f)):
+            raise ParameterError("give the targets either as --p/--tau-f/--tau-p/--m-f or with --from-stats, not both")
+        targets, errors, stats_outlet, stats_def = _read_stats(stats_path, outlet)
+        if stats_def is not None:
+            if definition_given:
+                check_same_definition({str(stats_path): stats_def, "the command line": definition})
+            definition = stats_def
+        if outlet is None and delta_tilde is None and stats_outlet is not None:
+            outlet = float(stats_outlet)
+        p, tau_f, tau_p, m_f = (targets[k] for k in ("p", "tau_f", "tau_p", "m_f"))
+    missing = [f"--{k.replace('_', '-')}" for k, v in dict(p=p, tau_f=tau_f, tau_p=tau_p, m_f=m_f).items() if v is None]
+    if missing:
+        raise ParameterError(f"missing target(s) {', '.join(missing)} (or give --from-stats STATS.json)")
     if outlet is not None:
         if delta_tilde is not None:
             raise ParameterError("give either --delta-tilde or --outlet, not both")
         delta_tilde = delta_tilde_from_outlet(outlet, law_a)
-    errors = None
     if errors_text is not None:
         try:
             vals = [float(v) for v in errors_text.split(",")]
@@ -153,15 +249,61 @@ def calibrate_cmd(p, tau_f, tau_p, m_f, delta_tilde, outlet, law_a, delta_tilde_
     elif n_trajectories is not None:
         errors = count_errors(p, tau_f, tau_p, m_f, n_trajectories)
     hist = _read_histogram(histogram_path) if histogram_path is not None else None
+    if definition.kind == "thresholds":
+        return _calibrate_thresholds(p, tau_f, tau_p, m_f, delta_tilde, errors, delta_tilde_error, switching, hist,
+                                     definition, n, out_path, as_json)
+    from ..fit.simulation import calibrate_segmented
+
+    start = None
+    if hist is not None or delta_tilde is None:
+        # the flow-rate histogram informs delta_tilde (and the switching speed with --switching 0)
+        fp = calibrate(p, tau_f, tau_p, m_f, delta_tilde=delta_tilde, errors=errors,
+                       switching=(None if switching == 0 else switching), histogram=hist, n=n)
+        start, delta_tilde, switching = fp.params, fp.delta_tilde, fp.switching
+    res = calibrate_segmented(p, tau_f, tau_p, m_f, delta_tilde=delta_tilde, segmentation=definition, errors=errors,
+                              switching=switching, start=start, n_flows=n_flows, seed=seed,
+                              validation_flows=validation_flows)
+    res.to_toml(out_path)
+    par = res.params
+    out = {"params": {k: getattr(par, k) for k in ("x0", "tau0", "delta", "eps", "r0", "r1", "r10")},
+           "delta_tilde": res.delta_tilde, "switching": res.switching, "targets": res.targets, "errors": res.errors,
+           "predicted": res.validation.as_dict(), "comparison": res.comparison(),
+           "max_rel_error": res.max_rel_error, "iterations": res.iterations,
+           "event_definition": {**definition.as_dict(), "name": definition.name}, "out": str(out_path)}
+    if as_json:
+        echo_json(out)
+        return 0
+    units = {"x0": "m_L/s", "tau0": "s", "delta": "(m_L/s)^2/s", "eps": "(m_L/s)^2/s", "r0": "1/s", "r1": "1/s",
+             "r10": "1/s"}
+    rows = [(k, v, units[k]) for k, v in out["params"].items()]
+    for k, c in res.comparison().items():
+        rows.append((f"{k}: target / achieved", f"{c['target']:.5g} / {c['achieved']:.5g} +- {c['achieved_se']:.2g} "
+                     f"({c['rel_deviation']:+.2%})", ""))
+    bf = res.validation.backflow
+    rows.append(("pause mass median / 1st pct", f"{bf['pause_mass_median']:.3g} / {bf['pause_mass_p01']:.3g}", "m_L"))
+    rows.append(("validation ensemble", res.validation.n_flows, "flows"))
+    rows.append(("event definition", definition.name, ""))
+    rows.append(("written", str(out_path), ""))
+    echo_table(rows)
+    return 0
+
+
+def _calibrate_thresholds(p, tau_f, tau_p, m_f, delta_tilde, errors, delta_tilde_error, switching, hist, definition,
+                          n, out_path, as_json):
+    from ..fit.calibrate import calibrate
+
     res = calibrate(p, tau_f, tau_p, m_f, delta_tilde=delta_tilde, errors=errors,
                     delta_tilde_error=delta_tilde_error, switching=(None if switching == 0 else switching),
-                    histogram=hist, x_stop=x_stop, x_restart=x_restart, min_pause=min_pause,
-                    end_quiet=end_quiet, n=n)
+                    histogram=hist, x_stop=definition.x_stop, x_restart=definition.x_restart,
+                    min_pause=definition.min_pause, end_quiet=definition.end_quiet, n=n)
     res.to_toml(out_path)
     par = res.params
     out = {"params": {k: getattr(par, k) for k in ("x0", "tau0", "delta", "eps", "r0", "r1", "r10")},
            "std": res.std, "delta_tilde": res.delta_tilde, "predicted": res.predicted, "targets": res.targets,
-           "x_stop": res.x_stop, "x_restart": res.x_restart, "switching": res.switching, "out": str(out_path)}
+           "x_stop": res.x_stop, "x_restart": res.x_restart, "switching": res.switching,
+           "event_definition": {**definition.replace(x_stop=res.x_stop, x_restart=res.x_restart).as_dict(),
+                                "name": definition.replace(x_stop=res.x_stop, x_restart=res.x_restart).name},
+           "out": str(out_path)}
     if as_json:
         echo_json(out)
     else:
@@ -169,6 +311,7 @@ def calibrate_cmd(p, tau_f, tau_p, m_f, delta_tilde, outlet, law_a, delta_tilde_
                  "r1": "1/s", "r10": "1/s"}
         rows = [(k, v, f"+- {res.std.get(k, 0.0):.3g} {units[k]}") for k, v in out["params"].items()]
         rows += [(f"predicted {k}", v, f"(target {res.targets[k]:.6g})") for k, v in res.predicted.items()]
+        rows.append(("event definition", out["event_definition"]["name"], ""))
         rows.append(("written", str(out_path), ""))
         echo_table(rows)
     return 0

@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -25,7 +26,7 @@ from .._validate import count, real
 from ..errors import ConvergenceError, HopperflowError, ParameterError
 from ..model.params import LangevinParams
 
-__all__ = ["SimulationCalibration", "refine_by_simulation"]
+__all__ = ["SimulationCalibration", "refine_by_simulation", "SegmentedCalibration", "calibrate_segmented"]
 
 log = logging.getLogger(__name__)
 _NAMES = ("p", "tau_f", "tau_p", "m_f")
@@ -69,21 +70,22 @@ def _unpack(base: LangevinParams, u: np.ndarray, dtil: float, rsum: float) -> La
 
 
 def _stats(params: LangevinParams, n_flows: int, seed, segment_kw: dict) -> tuple[np.ndarray, dict]:
-    from ..model.fourstate import FourStateModel
     from ..model.langevin import simulate
+    from ..model.predict import event_statistics
 
     res = simulate(params, n_flows, seed=seed, **segment_kw)
-    fit = FourStateModel.fit(res.events)
-    if not math.isfinite(fit.tau_p):
+    st = event_statistics(res.events)
+    if not (math.isfinite(st["tau_p"]) and st["tau_p"] > 0):
         raise ConvergenceError("calibration: the simulated flows have no pause at this point")
-    values = {k: getattr(fit, k) for k in _NAMES}
-    values.update({f"{k}_se": fit.stderr[k] for k in _NAMES})
+    values = {k: st[k] for k in _NAMES}
+    values.update({f"{k}_se": st[f"{k}_se"] for k in _NAMES})
     return np.log([values[k] for k in _NAMES]), values
 
 
 def refine_by_simulation(params: LangevinParams, targets: dict, *, n_flows: int = 20_000, seed: int = 7,
                          validation_flows: int | None = None, max_iter: int = 15, rtol: float = 0.005,
-                         fd_step: float = 0.1, segment_kw: dict | None = None) -> SimulationCalibration:
+                         fd_step: float = 0.1, segment_kw: dict | None = None,
+                         history_out: list | None = None) -> SimulationCalibration:
     """Adjust ``params`` until the segmented simulation reproduces ``targets``.
 
     Parameters
@@ -107,7 +109,9 @@ def refine_by_simulation(params: LangevinParams, targets: dict, *, n_flows: int 
     fd_step : float
         Step in log-parameters of the initial finite-difference Jacobian.
     segment_kw : dict, optional
-        Options passed to :func:`hopperflow.model.langevin.simulate` (segmentation thresholds).
+        Options passed to :func:`hopperflow.model.langevin.simulate` (e.g. ``segmentation``).
+    history_out : list, optional
+        Filled with the statistics of every evaluation as the iteration goes (kept when it fails).
 
     Returns
     -------
@@ -136,7 +140,8 @@ def refine_by_simulation(params: LangevinParams, targets: dict, *, n_flows: int 
     lt = np.log([tgt[k] for k in _NAMES])
     u = np.log([params.x0, params.tau0, params.eps, params.r0])
     s, vals = _stats(params, n_flows, seed, segment_kw)
-    history = [{"params": params.to_dict(), **vals}]
+    history = history_out if history_out is not None else []
+    history.append({"params": params.to_dict(), **vals})
     jac = np.zeros((4, 4))
     for j in range(4):
         du = np.zeros(4)
@@ -176,3 +181,183 @@ def refine_by_simulation(params: LangevinParams, targets: dict, *, n_flows: int 
     rel = max(abs(achieved[k] / tgt[k] - 1) for k in _NAMES)
     return SimulationCalibration(params=final, targets=tgt, achieved=achieved, max_rel_error=float(rel),
                                  iterations=it, history=history)
+
+
+@dataclass(frozen=True)
+class SegmentedCalibration:
+    """Result of :func:`calibrate_segmented`: parameters that reproduce measured statistics under a
+    segmentation, with the check on an independent ensemble.
+
+    Attributes
+    ----------
+    params : LangevinParams
+        The calibrated parameters.
+    targets, errors : dict
+        The measured p (-), tau_f (s), tau_p (s), m_f (m_L) and their standard errors.
+    validation : hopperflow.model.predict.Prediction
+        The statistics of an independent ensemble (a seed not used in the iteration), with Monte
+        Carlo standard errors, the back-flow statistics and the event definition.
+    event_definition : Segmentation
+        The definition the targets and the validation belong to.
+    delta_tilde : float
+        The dimensionless noise held fixed.
+    switching : float
+        (r0 + r1) tau_F held fixed.
+    iterations : int
+        Quasi-Newton iterations on the simulator.
+    start : LangevinParams
+        The first-passage calibration the iteration started from.
+    """
+
+    params: LangevinParams
+    targets: dict
+    errors: dict
+    validation: object
+    event_definition: object
+    delta_tilde: float
+    switching: float
+    iterations: int
+    start: LangevinParams | None = None
+
+    @property
+    def max_rel_error(self) -> float:
+        """Largest relative deviation of the validation ensemble from the targets."""
+        return max(abs(self.validation.values[k] / self.targets[k] - 1.0) for k in _NAMES)
+
+    def comparison(self) -> dict:
+        """Per target: target, its error, achieved (validation), its Monte Carlo error, deviation."""
+        out = {}
+        for k in _NAMES:
+            a, t = self.validation.values[k], self.targets[k]
+            out[k] = {"target": t, "target_se": self.errors.get(k, math.nan), "achieved": a,
+                      "achieved_se": self.validation.stderr[k], "rel_deviation": a / t - 1.0}
+        return out
+
+    def to_toml(self, path) -> Path:
+        """Write PARAMS.toml atomically; provenance, the event definition and the validation as
+        comments (readable by :meth:`LangevinParams.from_toml` and ``--params``)."""
+        import json
+
+        from ..io._atomic import atomic_path
+
+        v = self.validation
+        d = self.params.to_dict()
+        lines = ["# hopperflow Langevin parameters, calibrated by `hopperflow calibrate` on the segmented simulator",
+                 "# units: m_L/s, s, (m_L/s)^2/s, 1/s",
+                 f"# event definition: {self.event_definition.name}",
+                 f"# event_definition_json = {json.dumps(self.event_definition.as_dict())}",
+                 "# targets: " + ", ".join(f"{k} = {t:.6g} +- {self.errors.get(k, math.nan):.3g}"
+                                           for k, t in self.targets.items()),
+                 f"# predicted (independent ensemble of {v.n_flows} flows, seed {v.seed}, same definition): "
+                 + ", ".join(f"{k} = {v.values[k]:.6g} +- {v.stderr[k]:.2g}" for k in _NAMES),
+                 f"# delta_tilde = {self.delta_tilde:.6g}; (r0 + r1) tau_F = {self.switching:.4g}",
+                 "# back-flow: median pause mass {:.3g} m_L, 1st percentile {:.3g} m_L, "
+                 "frames with W < {:g} m_L/s: {:.3g}".format(v.backflow.get("pause_mass_median", math.nan),
+                                                            v.backflow.get("pause_mass_p01", math.nan),
+                                                            v.backflow.get("w_below", -5.0),
+                                                            v.backflow.get("frac_frames_backflow", math.nan))]
+        for k in ("x0", "tau0", "delta", "eps", "r0", "r1", "r10"):
+            lines.append(f"{k} = {d[k]!r}")
+        lines += ["", "[psi]", f'family = "{d["psi"]["family"]}"']
+        for k, val in d["psi"].items():
+            if k != "family":
+                lines.append(f"{k} = {float(val)!r}")
+        path = Path(path)
+        with atomic_path(path) as tmp:
+            tmp.write_text("\n".join(lines) + "\n")
+        return path
+
+
+def _unreachable(exc: ConvergenceError, history: list, targets: dict, definition) -> ParameterError:
+    """One line naming the statistic the model cannot reach and the nearest reachable value."""
+    if not history:
+        return ParameterError(f"calibration: {exc}")
+    best = min(history, key=lambda h: max(abs(h[k] / targets[k] - 1.0) for k in _NAMES))
+    worst = max(_NAMES, key=lambda k: abs(best[k] / targets[k] - 1.0))
+    units = {"p": "", "tau_f": " s", "tau_p": " s", "m_f": " m_L"}
+    others = ", ".join(f"{k} {best[k] / targets[k] - 1.0:+.1%}" for k in _NAMES if k != worst)
+    return ParameterError(
+        f"calibration: the model cannot reach {worst} = {targets[worst]:.4g}{units[worst]} with these "
+        f"constraints under the {definition.name}: the nearest reachable value is {worst} = "
+        f"{best[worst]:.4g}{units[worst]} (the others then {others})")
+
+
+def calibrate_segmented(p: float, tau_f: float, tau_p: float, m_f: float, *, delta_tilde: float,
+                        segmentation=None, errors: dict | None = None, switching: float = 10.0,
+                        start: LangevinParams | None = None, n_flows: int = 20_000, seed: int = 7,
+                        validation_flows: int = 60_000, rtol: float = 0.005, max_iter: int = 20) -> SegmentedCalibration:
+    """Langevin parameters whose *segmented* simulation reproduces measured (p, tau_F, tau_P, m_F).
+
+    The measured statistics mean the events of ``segmentation`` (the laboratory's definition);
+    the first-passage calibration (:func:`hopperflow.fit.calibrate.calibrate`, threshold events)
+    is only the starting point of a quasi-Newton iteration on the simulator itself
+    (:func:`refine_by_simulation`, common random numbers).  The result is checked on an
+    independent ensemble (:func:`hopperflow.model.predict.predict` with another seed).
+
+    Parameters
+    ----------
+    p : float
+        Clog probability of a zero-flow interval, in (0, 1).
+    tau_f, tau_p : float
+        Mean flow and pause durations, s.
+    m_f : float
+        Mean mass per flow, m_L.
+    delta_tilde : float
+        The dimensionless noise delta tau0 / x0^2 (e.g. 1/(0.89 (D/d_L)^2)), held fixed.
+    segmentation : Segmentation, optional
+        The event definition of the targets (default ``Segmentation()``).
+    errors : dict, optional
+        Standard errors of the targets (same units), reported beside them (default 1% of each).
+    switching : float
+        (r0 + r1) tau_F, the hidden mode's switching speed, held fixed (default 10).
+    start : LangevinParams, optional
+        Starting point instead of the first-passage calibration.
+    n_flows : int
+        Flows per simulation in the iteration.
+    seed : int
+        Seed of the iteration's common random numbers; the validation uses another.
+    validation_flows : int
+        Flows of the independent check.
+    rtol : float
+        Stop when every statistic of the iteration's ensemble is within this relative distance.
+    max_iter : int
+        Most quasi-Newton iterations.
+
+    Returns
+    -------
+    SegmentedCalibration
+
+    Raises
+    ------
+    ParameterError
+        For targets outside their domains, or a target set the model cannot reach (the message
+        names the statistic and the nearest reachable value).
+    """
+    from ..model.predict import predict
+    from ..segmentation import Segmentation
+    from .calibrate import calibrate
+
+    seg = Segmentation() if segmentation is None else segmentation
+    if not isinstance(seg, Segmentation):
+        raise ParameterError(f"parameter 'segmentation' must be a Segmentation, got {type(seg).__name__}")
+    tgt = {"p": real("p", p, positive=True), "tau_f": real("tau_f", tau_f, positive=True),
+           "tau_p": real("tau_p", tau_p, positive=True), "m_f": real("m_f", m_f, positive=True)}
+    if not tgt["p"] < 1:
+        raise ParameterError(f"parameter 'p' must be in (0, 1) to calibrate pauses, got {tgt['p']:g}")
+    delta_tilde = real("delta_tilde", delta_tilde, positive=True)
+    switching = real("switching", switching, positive=True)
+    if start is None:
+        start = calibrate(tgt["p"], tgt["tau_f"], tgt["tau_p"], tgt["m_f"], delta_tilde=delta_tilde,
+                          switching=switching).params
+    history: list = []
+    try:
+        res = refine_by_simulation(start, tgt, n_flows=n_flows, seed=seed, validation_flows=200,
+                                   max_iter=max_iter, rtol=rtol, segment_kw={"segmentation": seg},
+                                   history_out=history)
+    except ConvergenceError as exc:
+        raise _unreachable(exc, history, tgt, seg) from None
+    val = predict(res.params, seg, seed=seed + 1_000_003, min_flows=validation_flows, max_flows=validation_flows)
+    errs = dict(errors) if errors else {k: 0.01 * tgt[k] for k in _NAMES}  # 1% each, as the fast path
+    return SegmentedCalibration(params=res.params, targets=tgt, errors=errs, validation=val, event_definition=seg,
+                                delta_tilde=res.params.delta_tilde, switching=switching, iterations=res.iterations,
+                                start=start)

@@ -1,0 +1,93 @@
+"""The event-definition options, the same names on every command (private).
+
+``--fps --w-zero --min-pause --min-flow-mass --end-quiet`` build a
+:class:`hopperflow.Segmentation` (the laboratory's definition, the default everywhere); commands
+that also offer the first-passage theory's idealised events add ``--events thresholds`` with
+``--x-stop --x-restart`` (then ``--min-pause`` and ``--end-quiet`` are the thresholds' duration
+rules).
+"""
+from __future__ import annotations
+
+import functools
+
+import click
+
+from ..errors import ParameterError
+from ..segmentation import (DEFAULT_END_QUIET, DEFAULT_FPS, DEFAULT_MIN_FLOW_MASS, DEFAULT_MIN_PAUSE,
+                            DEFAULT_W_ZERO, Segmentation, Thresholds)
+
+__all__ = ["segmentation_options", "event_options", "EVENT_CHOICES"]
+
+EVENT_CHOICES = ("segments", "thresholds")
+
+
+def _segmentation_opts(func, *, thresholds: bool):
+    tail = "; with --events thresholds: 0" if thresholds else ""
+    quiet_tail = "; with --events thresholds: no limit" if thresholds else ""
+    opts = [
+        click.option("--fps", type=float, default=None, help=f"Frame rate of the mass series, 1/s (default {DEFAULT_FPS:g})."),
+        click.option("--w-zero", type=float, default=None,
+                     help=f"Zero-flow threshold on the five-frame flow rate W, m_L/s (default {DEFAULT_W_ZERO:g})."),
+        click.option("--min-pause", type=float, default=None,
+                     help=f"Shortest pause, s (default {DEFAULT_MIN_PAUSE:g}{tail})."),
+        click.option("--min-flow-mass", type=float, default=None,
+                     help=f"Mass a restart must pass to end a zero-flow interval, m_L (default {DEFAULT_MIN_FLOW_MASS:g})."),
+        click.option("--end-quiet", type=float, default=None,
+                     help=f"A flow is over after this long without flow, s (default {DEFAULT_END_QUIET:g}{quiet_tail})."),
+    ]
+    for opt in reversed(opts):
+        func = opt(func)
+    return func
+
+
+def _segmentation(fps, w_zero, min_pause, min_flow_mass, end_quiet) -> Segmentation:
+    given = {k: v for k, v in dict(fps=fps, w_zero=w_zero, min_pause=min_pause, min_flow_mass=min_flow_mass,
+                                   end_quiet=end_quiet).items() if v is not None}
+    return Segmentation(**given)
+
+
+def segmentation_options(func):
+    """Add the segmentation options; the command gets ``segmentation`` (a Segmentation) and
+    ``segmentation_given`` (True when any option was given on the command line)."""
+
+    @functools.wraps(func)
+    def wrapper(*args, fps=None, w_zero=None, min_pause=None, min_flow_mass=None, end_quiet=None, **kwargs):
+        given = any(v is not None for v in (fps, w_zero, min_pause, min_flow_mass, end_quiet))
+        return func(*args, segmentation=_segmentation(fps, w_zero, min_pause, min_flow_mass, end_quiet),
+                    segmentation_given=given, **kwargs)
+
+    return _segmentation_opts(wrapper, thresholds=False)
+
+
+def event_options(func):
+    """Add ``--events``, the segmentation options and ``--x-stop/--x-restart``; the command gets
+    ``definition`` (a Segmentation, or a Thresholds with ``--events thresholds``) and
+    ``definition_given`` (True when any of these options was given)."""
+
+    @functools.wraps(func)
+    def wrapper(*args, events="segments", fps=None, w_zero=None, min_pause=None, min_flow_mass=None,
+                end_quiet=None, x_stop=None, x_restart=None, **kwargs):
+        given = events != "segments" or any(
+            v is not None for v in (fps, w_zero, min_pause, min_flow_mass, end_quiet, x_stop, x_restart))
+        if events == "thresholds":
+            bad = [n for n, v in (("--fps", fps), ("--w-zero", w_zero), ("--min-flow-mass", min_flow_mass))
+                   if v is not None]
+            if bad:
+                raise ParameterError(f"option(s) {', '.join(bad)} apply only to --events segments")
+            kw = {k: v for k, v in dict(min_pause=min_pause, end_quiet=end_quiet).items() if v is not None}
+            definition = Thresholds(x_stop=x_stop, x_restart=x_restart, **kw)
+        else:
+            if x_stop is not None or x_restart is not None:
+                raise ParameterError("options --x-stop and --x-restart apply only with --events thresholds")
+            definition = _segmentation(fps, w_zero, min_pause, min_flow_mass, end_quiet)
+        return func(*args, definition=definition, definition_given=given, **kwargs)
+
+    wrapper = click.option("--x-restart", type=float, default=None,
+                           help="With --events thresholds: a pause ends when x climbs to this, m_L/s (default 0.1 x0).")(wrapper)
+    wrapper = click.option("--x-stop", type=float, default=None,
+                           help="With --events thresholds: a flow ends when x falls to this, m_L/s (default 0).")(wrapper)
+    wrapper = _segmentation_opts(wrapper, thresholds=True)
+    wrapper = click.option("--events", "events", type=click.Choice(EVENT_CHOICES), default="segments", show_default=True,
+                           help="Event definition: the laboratory's segmentation of the mass series (segments), or "
+                                "the first-passage theory's threshold crossings of x (thresholds).")(wrapper)
+    return wrapper

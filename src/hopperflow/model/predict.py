@@ -1,0 +1,339 @@
+"""What a laboratory will measure: the segmented event statistics of a Langevin model.
+
+:func:`predict` answers "which p, tau_F, tau_P, m_F ... will I measure for these parameters?"
+for a given :class:`~hopperflow.segmentation.Segmentation`, the definition the laboratory
+applies to its mass series.  The first-passage equations answer a different question (threshold
+events on the continuous x, :func:`hopperflow.first_passage`); the segmentation's rules (the
+five-frame slope, ``min_pause``, ``min_flow_mass``) act on the sampled, smoothed series and have
+no closed form, so the prediction is a Monte Carlo estimate: the model is simulated and its mass
+series segmented exactly as an experiment's.  The ensemble grows in rounds until every statistic's
+standard error is below ``rel_precision`` of its value (or ``max_flows`` is reached); the seed
+is fixed, so the map from parameters to prediction is deterministic and smooth in the sense of
+common random numbers (what :mod:`hopperflow.fit.calibrate_segmented` relies on).
+"""
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .._validate import count, real
+from ..errors import ParameterError
+from ..segmentation import Segmentation, Thresholds
+from .params import LangevinParams
+
+__all__ = ["Prediction", "predict", "event_statistics", "backflow_statistics", "STATISTICS"]
+
+#: The statistics of a prediction (and of :func:`event_statistics`), with their units.
+STATISTICS = {"p": "", "tau_f": "s", "tau_p": "s", "m_f": "m_L", "mean_clog_time": "s", "mean_pauses": "",
+              "mean_mass": "m_L", "frac_paused": "", "frac_one_pause": ""}
+#: Back-flow statistics and their units (see :func:`backflow_statistics`).
+BACKFLOW = {"pause_mass_median": "m_L", "pause_mass_p01": "m_L", "frac_frames_backflow": ""}
+#: The flow rate below which a frame counts as back-flow, m_L/s.
+BACKFLOW_W = -5.0
+
+
+def _ratio(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """sum(a) / sum(b) over independent flows and its delta-method (cluster) standard error."""
+    sb = float(b.sum())
+    if sb <= 0:
+        return math.nan, math.nan
+    r = float(a.sum()) / sb
+    if a.size < 2:
+        return r, math.nan
+    resid = a - r * b
+    return r, float(math.sqrt(float(resid @ resid) * a.size / (a.size - 1)) / sb)
+
+
+def _mean(v: np.ndarray) -> tuple[float, float]:
+    if v.size == 0:
+        return math.nan, math.nan
+    return float(v.mean()), (float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else math.nan)
+
+
+def event_statistics(events: pd.DataFrame) -> dict:
+    """The measured statistics of an event table over its complete (uncensored) flows.
+
+    Parameters
+    ----------
+    events : pandas.DataFrame
+        An event table (:data:`hopperflow.EVENT_COLUMNS`, optionally ``censored``).
+
+    Returns
+    -------
+    dict
+        For each name of :data:`STATISTICS` (p; tau_f and tau_p in s; m_f and mean_mass in m_L;
+        mean_clog_time in s; mean_pauses; frac_paused, the share of flows with at least one
+        pause; frac_one_pause, with exactly one) the estimate and ``<name>_se``, its standard
+        error with flows as the independent units (ratio estimators for p, tau_f, tau_p, m_f:
+        no assumption on the shape of the duration laws); ``n_flows``, ``n_censored``.
+
+    Notes
+    -----
+    Over complete flows the ratio estimators equal the four-state maximum-likelihood estimates
+    of :meth:`hopperflow.FourStateModel.fit` (which also use the censored flows).
+
+    Examples
+    --------
+    >>> ev = pd.DataFrame({"flow_id": [0, 0, 0, 1], "segment": [0, 1, 2, 0],
+    ...                    "kind": ["flow", "pause", "flow", "flow"], "start": [0.0, 1.0, 2.0, 0.0],
+    ...                    "duration": [1.0, 1.0, 0.5, 2.0], "mass": [90.0, 0.0, 45.0, 180.0]})
+    >>> s = event_statistics(ev)
+    >>> round(s["p"], 4), round(s["tau_f"], 4), s["mean_clog_time"], s["frac_one_pause"]
+    (0.6667, 1.1667, 2.25, 0.5)
+    """
+    fid = events["flow_id"].to_numpy(np.int64)
+    seg = events["segment"].to_numpy(np.int64)
+    dur = events["duration"].to_numpy(float)
+    mass = events["mass"].to_numpy(float)
+    cens = events["censored"].to_numpy(bool) if "censored" in events.columns else np.zeros(fid.size, bool)
+    ids, inv = np.unique(fid, return_inverse=True)
+    n_all = ids.size
+    bad = np.bincount(inv, weights=cens, minlength=n_all) > 0
+    keep = ~bad[inv]
+    inv, seg, dur, mass = inv[keep], seg[keep], dur[keep], mass[keep]
+    n = n_all
+    is_flow = (seg % 2) == 0
+    nseg = np.bincount(inv, minlength=n)[~bad]
+    n_stop = (nseg + 1) / 2.0          # flow segments = zero-flow events (pauses + the clog)
+    n_pause = n_stop - 1.0
+    f_dur = np.bincount(inv, weights=np.where(is_flow, dur, 0.0), minlength=n)[~bad]
+    p_dur = np.bincount(inv, weights=np.where(is_flow, 0.0, dur), minlength=n)[~bad]
+    f_mass = np.bincount(inv, weights=np.where(is_flow, mass, 0.0), minlength=n)[~bad]
+    t_mass = np.bincount(inv, weights=mass, minlength=n)[~bad]
+    out: dict = {"n_flows": int(n_all), "n_censored": int(bad.sum())}
+    vals = {
+        "p": _ratio(np.ones(n_stop.size), n_stop),
+        "tau_f": _ratio(f_dur, n_stop),
+        "tau_p": _ratio(p_dur, n_pause),
+        "m_f": _ratio(f_mass, n_stop),
+        "mean_clog_time": _mean(f_dur + p_dur),
+        "mean_pauses": _mean(n_pause),
+        "mean_mass": _mean(t_mass),
+        "frac_paused": _mean((n_pause >= 1).astype(float)),
+        "frac_one_pause": _mean((n_pause == 1).astype(float)),
+    }
+    for k, (v, se) in vals.items():
+        out[k], out[f"{k}_se"] = v, se
+    return out
+
+
+def backflow_statistics(events: pd.DataFrame, w: np.ndarray | None = None, *, w_below: float = BACKFLOW_W) -> dict:
+    """How far pauses drift below zero flow: the laboratory sees "small" negative flow only.
+
+    Parameters
+    ----------
+    events : pandas.DataFrame
+        An event table; its pause rows' masses (m_L) give the median and 1st percentile of the
+        net mass of a pause.
+    w : numpy.ndarray, optional
+        Flow rates W (five-frame slope, m_L/s) of the frames from every flow's start to its clog;
+        the share below ``w_below`` is reported (NaN without it).
+    w_below : float
+        Back-flow threshold on W, m_L/s.
+
+    Returns
+    -------
+    dict
+        ``pause_mass_median`` and ``pause_mass_p01`` (m_L), ``frac_frames_backflow`` and
+        ``w_below`` (m_L/s).
+
+    Examples
+    --------
+    >>> ev = pd.DataFrame({"kind": ["flow", "pause", "flow"], "mass": [50.0, -2.0, 30.0]})
+    >>> backflow_statistics(ev)["pause_mass_median"]
+    -2.0
+    """
+    pm = events.loc[events["kind"] == "pause", "mass"].to_numpy(float)
+    out = {"pause_mass_median": float(np.median(pm)) if pm.size else math.nan,
+           "pause_mass_p01": float(np.quantile(pm, 0.01)) if pm.size else math.nan,
+           "frac_frames_backflow": math.nan, "w_below": float(w_below)}
+    if w is not None:
+        w = np.asarray(w, float)
+        w = w[np.isfinite(w)]
+        out["frac_frames_backflow"] = float(np.mean(w < w_below)) if w.size else math.nan
+    return out
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """The statistics a laboratory will measure for a Langevin model, and how sure we are.
+
+    Attributes
+    ----------
+    values : dict
+        The statistics of :data:`STATISTICS` (p; tau_f, tau_p, mean_clog_time in s; m_f,
+        mean_mass in m_L; mean_pauses, frac_paused, frac_one_pause).
+    stderr : dict
+        Their Monte Carlo standard errors, same units.
+    event_definition : Segmentation or Thresholds
+        The event definition the statistics belong to.
+    backflow : dict
+        :func:`backflow_statistics` of the simulated flows (empty for threshold events).
+    n_flows : int
+        Flows simulated.
+    n_censored : int
+        Flows cut by the time limit (excluded; a warning sign when not 0).
+    seed : int
+        Seed of the simulation.
+    method : str
+        How the statistics were obtained.
+    elapsed : float
+        Wall time, s.
+    """
+
+    values: dict
+    stderr: dict
+    event_definition: object
+    backflow: dict = field(default_factory=dict)
+    n_flows: int = 0
+    n_censored: int = 0
+    seed: int = 0
+    method: str = ""
+    elapsed: float = 0.0
+
+    def __getattr__(self, name):
+        # p, tau_f, ... as attributes (only called when normal lookup fails)
+        values = object.__getattribute__(self, "values")
+        if name in values:
+            return values[name]
+        raise AttributeError(name)
+
+    def as_dict(self) -> dict:
+        """Plain JSON-ready form: every statistic with its ``<name>_se``, the definition, back-flow."""
+        out = {}
+        for k, v in self.values.items():
+            out[k] = v
+            out[f"{k}_se"] = self.stderr.get(k, math.nan)
+        out["backflow"] = dict(self.backflow)
+        out["event_definition"] = {**self.event_definition.as_dict(), "name": self.event_definition.name}
+        out.update(n_flows=self.n_flows, n_censored=self.n_censored, seed=self.seed, method=self.method)
+        return out
+
+
+def _series_backflow(params, n, seed, segmentation, t_max):
+    """W of the frames before the clog of ``n`` simulated flows (a small series run)."""
+    from ..events import flow_rate
+    from ..io.series import open_series
+    from .langevin import simulate
+
+    with tempfile.TemporaryDirectory(prefix="hopperflow-predict-") as tmp:
+        path = Path(tmp) / "series.h5"
+        res = simulate(params, n, seed=seed, segmentation=segmentation, t_max=t_max, series_path=path)
+        ev = res.events
+        end = (ev["start"] + ev["duration"]).groupby(ev["flow_id"]).max()
+        ws = []
+        with open_series(path) as s:
+            for ids, off, m, _, _ in s.iter_chunks():
+                for i, fid in enumerate(ids):
+                    k = int(round(float(end.get(int(fid), 0.0)) * segmentation.fps))
+                    ws.append(flow_rate(m[off[i]:off[i + 1]][:k + 1], segmentation.fps))
+    return np.concatenate(ws) if ws else np.zeros(0)
+
+
+def predict(params: LangevinParams, events=None, *, seed: int = 0, rel_precision: float = 0.006,
+            min_flows: int = 20_000, max_flows: int = 400_000, t_max: float = 600.0,
+            backflow: bool = True, backflow_flows: int = 2_000) -> Prediction:
+    """The event statistics a laboratory will measure for ``params`` under a segmentation.
+
+    Parameters
+    ----------
+    params : LangevinParams
+        The model.
+    events : Segmentation or Thresholds, optional
+        The event definition; default ``Segmentation()`` (the laboratory's).  A
+        :class:`~hopperflow.Thresholds` gives the first-passage answer instead
+        (:func:`hopperflow.first_passage`, no Monte Carlo error).
+    seed : int
+        Seed of the simulation (fixed: the same parameters give the same prediction).
+    rel_precision : float
+        Grow the ensemble until the standard error of p, tau_f, tau_p, m_f, mean_clog_time and
+        mean_mass is below this fraction of the value (default 0.6%).
+    min_flows, max_flows : int
+        Smallest and largest ensemble, flows.
+    t_max : float
+        Time limit per simulated flow, s.
+    backflow : bool
+        Also estimate the back-flow statistics (a series run of ``backflow_flows`` flows).
+    backflow_flows : int
+        Flows of the back-flow series run.
+
+    Returns
+    -------
+    Prediction
+
+    Examples
+    --------
+    >>> from hopperflow.model.langevin import demo_params
+    >>> pr = predict(demo_params(), min_flows=2000, max_flows=2000, backflow=False)
+    >>> 0.5 < pr.p < 0.7, pr.event_definition.name.startswith("segmented")
+    (True, True)
+    """
+    from .langevin import simulate
+
+    if not isinstance(params, LangevinParams):
+        raise ParameterError(f"parameter 'params' must be a LangevinParams, got {type(params).__name__}")
+    t0 = time.perf_counter()
+    definition = Segmentation() if events is None else events
+    if isinstance(definition, dict):
+        from ..segmentation import event_definition_from_dict
+
+        definition = event_definition_from_dict(definition)
+    if isinstance(definition, Thresholds):
+        return _predict_thresholds(params, definition, t0)
+    if not isinstance(definition, Segmentation):
+        raise ParameterError(f"parameter 'events' must be a Segmentation or Thresholds, got {type(definition).__name__}")
+    seed = count("seed", seed, minimum=0)
+    rel_precision = real("rel_precision", rel_precision, positive=True)
+    min_flows = count("min_flows", min_flows, minimum=100)
+    max_flows = max(count("max_flows", max_flows, minimum=100), min_flows)
+    parts = []
+    n = 0
+    need = min_flows
+    watched = ("p", "tau_f", "tau_p", "m_f", "mean_clog_time", "mean_mass")
+    while True:
+        # rounds are consecutive flow ids of one ensemble: the result does not depend on the rounds
+        res = simulate(params, need, seed=seed, segmentation=definition, t_max=t_max, first_flow=n)
+        parts.append(res.events)
+        n += need
+        ev = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
+        st = event_statistics(ev)
+        worst = max((st[f"{k}_se"] / abs(st[k]) if st[k] and math.isfinite(st[f"{k}_se"]) else math.inf)
+                    for k in watched)
+        if worst <= rel_precision or n >= max_flows:
+            break
+        # standard errors fall as 1/sqrt(n): ask for what the target needs, plus 10%
+        want = int(math.ceil(n * (worst / rel_precision) ** 2 * 1.1))
+        need = max(1, min(max_flows, want) - n)
+    bf = {}
+    if backflow:
+        w = _series_backflow(params, min(backflow_flows, n), seed, definition, t_max)
+        bf = backflow_statistics(ev, w)
+    values = {k: st[k] for k in STATISTICS}
+    stderr = {k: st[f"{k}_se"] for k in STATISTICS}
+    return Prediction(values=values, stderr=stderr, event_definition=definition, backflow=bf, n_flows=n,
+                      n_censored=st["n_censored"], seed=seed,
+                      method="segmented simulation (Monte Carlo, fixed seed)",
+                      elapsed=time.perf_counter() - t0)
+
+
+def _predict_thresholds(params, thr: Thresholds, t0) -> Prediction:
+    from .first_passage import first_passage
+
+    fp = first_passage(params, x_stop=thr.x_stop, x_restart=thr.x_restart, min_pause=thr.min_pause,
+                       end_quiet=thr.end_quiet)
+    p = fp.p
+    n_mean = fp.mean_pauses
+    values = {"p": p, "tau_f": fp.tau_f, "tau_p": fp.tau_p, "m_f": fp.m_f, "mean_clog_time": fp.mean_clog_time,
+              "mean_pauses": n_mean, "mean_mass": fp.mean_mass,
+              # the pause count of threshold events is geometric (independent zero-flow events)
+              "frac_paused": 1.0 - p, "frac_one_pause": (1.0 - p) * p}
+    definition = Thresholds(x_stop=fp.x_stop, x_restart=fp.x_restart, min_pause=thr.min_pause,
+                            end_quiet=thr.end_quiet)
+    return Prediction(values=values, stderr={k: 0.0 for k in values}, event_definition=definition,
+                      method="first-passage (backward) equations", elapsed=time.perf_counter() - t0)
