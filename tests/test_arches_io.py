@@ -68,8 +68,9 @@ def test_round_trips(tmp_path):
         back = read_snapshots(tmp_path / name)
         pd.testing.assert_frame_equal(back[ref.columns[:6]], ref[ref.columns[:6]])
         assert back["outcome"].tolist() == ref["outcome"].tolist()
-    # pandas HDF5 store, one node
-    t.to_hdf(tmp_path / "one.h5", key="snapshots")
+    # pandas HDF5 store, one node (format='table': the 'fixed' format pickles the text column
+    # 'outcome', and a pickled column is refused, see tests/test_hostile_files.py)
+    t.to_hdf(tmp_path / "one.h5", key="snapshots", format="table")
     assert read_snapshots(tmp_path / "one.h5")["particle"].tolist() == ref["particle"].tolist()
     # trackpy-style store: one node per frame
     with pd.HDFStore(tmp_path / "frames.h5", mode="w") as store:

@@ -1,4 +1,4 @@
-"""Mass series tables: ``flow_id, frame, t, mass`` (Parquet or CSV), validated in and out.
+"""Mass series tables: ``flow_id, frame, t, mass`` (Parquet or CSV; read also from HDF5), validated in and out.
 
 ::
 
@@ -69,9 +69,19 @@ def validate_mass(mass: pd.DataFrame, *, source: str = "mass") -> pd.DataFrame:
     return df
 
 
-def read_mass(path) -> pd.DataFrame:
-    """Read a mass series table from ``.parquet`` or ``.csv`` and validate it."""
-    df = read_table(path, "mass series")
+def read_mass(path, *, key: str | None = None) -> pd.DataFrame:
+    """Read a mass series table from ``.parquet``, ``.csv`` or ``.h5``/``.hdf5`` and validate it.
+
+    HDF5 (a pandas store, a compound dataset or one dataset per column; ``key`` names the node) is
+    read with h5py only: nothing stored in the file is unpickled, and a pickled column or
+    attribute is refused, naming file, node and column.
+    """
+    from ._hdf5 import HDF5_SUFFIXES, read_hdf_table
+
+    if Path(path).suffix.lower() in HDF5_SUFFIXES:
+        df = read_hdf_table(path, key, what="mass series")
+    else:
+        df = read_table(path, "mass series")
     return validate_mass(df, source=str(path))
 
 

@@ -157,31 +157,66 @@ class SeriesFile:
             raise DataFileError(f"{self.path}: no such file")
         try:
             self._h5 = h5py.File(self.path, "r")
-        except OSError:
+        except Exception:
             raise DataFileError(f"{self.path}: not an HDF5 file (expected a hopperflow series file)") from None
+        try:
+            self._check()
+        except BaseException:
+            self._h5.close()
+            raise
+
+    def _check(self) -> None:
+        """Attributes and datasets checked before any flow is read (h5py only: nothing is
+        unpickled; a pickled attribute is refused)."""
+        import h5py
+
+        from ._hdf5 import _get, _Where, attr_value
+
         h = self._h5
-        fmt = h.attrs.get("format")
-        if isinstance(fmt, bytes):
-            fmt = fmt.decode()
+        where = _Where(str(self.path), "/")
+        fmt = attr_value(h, "format", where)
         if fmt != FORMAT:
-            self._h5.close()
-            raise DataFileError(f"{self.path}: not a hopperflow series file (format attribute {fmt!r})")
-        version = int(h.attrs.get("version", -1))
+            shown = fmt if isinstance(fmt, (str, int, float)) or fmt is None else type(fmt).__name__
+            raise DataFileError(f"{self.path}: not a hopperflow series file (format attribute {shown!r})")
+        version = attr_value(h, "version", where)
+        if isinstance(version, bool) or not isinstance(version, int):
+            raise DataFileError(f"{self.path}: attribute 'version' must be an integer (damaged file)")
         if version != VERSION:
-            self._h5.close()
             raise DataFileError(f"{self.path}: unsupported series file version {version} (this reader reads {VERSION})")
         for name in ("flow_id", "offsets", "mass", "x", "y"):
             if name not in h:
-                self._h5.close()
                 raise DataFileError(f"{self.path}: series file lacks dataset {name!r} (incomplete or damaged)")
-        self.fps = float(h.attrs["fps"])
-        self.flow_ids = np.asarray(h["flow_id"][...], np.int64)
-        self.offsets = np.asarray(h["offsets"][...], np.int64)
-        if self.offsets.size != self.flow_ids.size + 1 or self.offsets[-1] != h["mass"].shape[0]:
-            self._h5.close()
+            ds = _get(h, name, where)
+            if not isinstance(ds, h5py.Dataset) or ds.ndim != 1 or ds.dtype.kind not in ("iu" if name in (
+                    "flow_id", "offsets", "y") else "iuf"):
+                raise DataFileError(f"{self.path}: dataset {name!r} must be a one-dimensional array of "
+                                    f"{'integers' if name in ('flow_id', 'offsets', 'y') else 'numbers'} (damaged file)")
+        fps = attr_value(h, "fps", where)
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not np.isfinite(fps) or fps <= 0:
+            raise DataFileError(f"{self.path}: attribute 'fps' must be a number > 0 (damaged file)")
+        self.fps = float(fps)
+        try:
+            self.flow_ids = np.asarray(h["flow_id"][...], np.int64)
+            self.offsets = np.asarray(h["offsets"][...], np.int64)
+        except Exception:
+            raise DataFileError(f"{self.path}: datasets 'flow_id'/'offsets' unreadable (damaged or truncated file)") from None
+        n = h["mass"].shape[0]
+        if self.offsets.size != self.flow_ids.size + 1 or self.offsets[-1] != n or self.offsets[0] != 0 \
+                or (np.diff(self.offsets) < 0).any():
             raise DataFileError(f"{self.path}: dataset 'offsets' does not match 'mass' (damaged file)")
-        self.settings = json.loads(h.attrs.get("settings", "{}") or "{}")
-        self.params_toml = str(h.attrs.get("params", ""))
+        if h["x"].shape[0] != n or h["y"].shape[0] != n:
+            raise DataFileError(f"{self.path}: datasets 'x' and 'y' must have as many frames as 'mass' (damaged file)")
+        settings = attr_value(h, "settings", where, "{}")
+        try:
+            self.settings = json.loads(settings or "{}") if isinstance(settings, str) else None
+        except ValueError:
+            self.settings = None
+        if not isinstance(self.settings, dict):
+            raise DataFileError(f"{self.path}: attribute 'settings' must be a JSON object (damaged file)")
+        params = attr_value(h, "params", where, "")
+        if not isinstance(params, str):
+            raise DataFileError(f"{self.path}: attribute 'params' must be TOML text (damaged file)")
+        self.params_toml = params
 
     @property
     def n_flows(self) -> int:
@@ -196,24 +231,32 @@ class SeriesFile:
 
         from ..model.params import LangevinParams
 
-        return LangevinParams.from_dict(tomllib.loads(self.params_toml), source=f"{self.path} params")
+        try:
+            data = tomllib.loads(self.params_toml)
+        except tomllib.TOMLDecodeError as exc:
+            raise DataFileError(f"{self.path}: attribute 'params' is not valid TOML ({exc})".splitlines()[0]) from None
+        return LangevinParams.from_dict(data, source=f"{self.path} params")
 
     def flow(self, index: int) -> Flow:
         """The ``index``-th flow of the file (0-based position, not flow_id)."""
         if not 0 <= index < self.n_flows:
             raise IndexError(f"flow index {index} out of range (file has {self.n_flows} flows)")
         lo, hi = int(self.offsets[index]), int(self.offsets[index + 1])
-        mass = self._h5["mass"][lo:hi]
-        return Flow(int(self.flow_ids[index]), np.arange(hi - lo) / self.fps, self._h5["x"][lo:hi],
-                    self._h5["y"][lo:hi], mass)
+        mass, x, y = self._slab(lo, hi)
+        return Flow(int(self.flow_ids[index]), np.arange(hi - lo) / self.fps, x, y, mass)
+
+    def _slab(self, lo: int, hi: int):
+        try:
+            return self._h5["mass"][lo:hi], self._h5["x"][lo:hi], self._h5["y"][lo:hi]
+        except Exception:
+            raise DataFileError(f"{self.path}: frames {lo}..{hi - 1} unreadable (damaged or truncated file)") from None
 
     def iter_chunks(self, flows_per_chunk: int = 4096):
         """Yield ``(flow_ids, offsets, mass, x, y)`` for consecutive groups of flows."""
         for a in range(0, self.n_flows, flows_per_chunk):
             b = min(a + flows_per_chunk, self.n_flows)
             lo, hi = int(self.offsets[a]), int(self.offsets[b])
-            yield (self.flow_ids[a:b], self.offsets[a:b + 1] - lo, self._h5["mass"][lo:hi],
-                   self._h5["x"][lo:hi], self._h5["y"][lo:hi])
+            yield (self.flow_ids[a:b], self.offsets[a:b + 1] - lo, *self._slab(lo, hi))
 
     def segment(self, *, flows_per_chunk: int = 4096, **options):
         """Segment every flow of the file into events, chunk by chunk (options as

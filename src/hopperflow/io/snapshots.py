@@ -20,7 +20,8 @@ and, optionally, constant within an event,
                            there is no ``pause_duration``
 
 Any further column is kept.  Files: CSV, Parquet, or HDF5 (a pandas/PyTables store, including
-trackpy's stores with one node per frame, or a plain HDF5 file with one dataset per column).
+trackpy's stores with one node per frame, or a plain HDF5 file with one dataset per column), read
+with h5py only: nothing stored in a file is unpickled (docs/formats.md, "What is refused and why").
 """
 from __future__ import annotations
 
@@ -198,38 +199,11 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
 
 
 def _read_hdf(path: Path, key: str | None) -> pd.DataFrame:
-    try:
-        with pd.HDFStore(path, mode="r") as store:
-            keys = store.keys()
-            if key is not None:
-                if ("/" + key.lstrip("/")) not in keys:
-                    raise DataFileError(f"{path}: no node {key!r} in the HDF5 store (nodes: {', '.join(keys[:10])})")
-                return store[key]
-            if len(keys) == 1:
-                return store[keys[0]]
-            if keys:
-                # trackpy's PandasHDFStore: one node per frame
-                return pd.concat([store[k] for k in keys], ignore_index=True)
-    except DataFileError:
-        raise
-    except Exception:  # not a PyTables store: try plain datasets, one per column
-        pass
-    import h5py
+    """The snapshot table of an HDF5 file, read with h5py only (nothing in the file is unpickled;
+    a pickled column or attribute is refused, naming file, node and column)."""
+    from ._hdf5 import read_hdf_table
 
-    try:
-        with h5py.File(path, "r") as f:
-            group = f[key] if key is not None else f
-            cols = {name: np.asarray(ds[()]) for name, ds in group.items() if isinstance(ds, h5py.Dataset)}
-    except KeyError:
-        raise DataFileError(f"{path}: no group {key!r} in the HDF5 file") from None
-    except OSError as exc:
-        raise DataFileError(f"{path}: not a readable HDF5 file ({exc})".splitlines()[0]) from None
-    if not cols:
-        raise DataFileError(f"{path}: the HDF5 file holds no table and no column datasets")
-    lengths = {v.shape[0] if v.ndim else 1 for v in cols.values()}
-    if len(lengths) != 1:
-        raise DataFileError(f"{path}: the HDF5 column datasets have different lengths {sorted(lengths)}")
-    return pd.DataFrame({k: (v.astype(str) if v.dtype.kind == "S" else v) for k, v in cols.items()})
+    return read_hdf_table(path, key, what="snapshot table")
 
 
 def read_snapshots(path, *, key: str | None = None) -> pd.DataFrame:

@@ -176,22 +176,17 @@ def _parquet_filters(mapping, flows, frames):
 
 
 # ----------------------------------------------------------------------------- HDF5
-def _hdf_open(path: Path):
-    import tables
+# Read with h5py only (hopperflow.io._hdf5): no pandas.read_hdf, no HDFStore, no PyTables object
+# layer, so nothing stored in the file is ever unpickled.  Only the columns a track table uses are
+# read; a pickled one among them is refused, naming file, node and column.
+def _hdf_layout(f, path: Path, key: str | None):
+    """('frames', [sorted frame numbers]) or ('table', node path)."""
+    from ._hdf5 import _get, _Where
 
-    try:
-        return pd.HDFStore(path, mode="r")
-    except (tables.HDF5ExtError, OSError, ValueError) as exc:
-        raise DataFileError(f"{path}: not a readable HDF5 file ({type(exc).__name__}; truncated?)") from None
-
-
-def _hdf_layout(store: pd.HDFStore, path: Path, key: str | None):
-    """('frames', [sorted frame numbers]) or ('table', key)."""
-    root = store._handle.root
-    children = [str(k) for k in root._v_children.keys()]
+    children = [str(k) for k in f.keys()]
     if key is not None:
-        k = key.lstrip("/")
-        if k not in children:
+        k = "/" + key.strip("/")
+        if not key.strip("/") or _get(f, k, _Where(str(path), k)) is None:
             raise DataFileError(f"{path}: no key {key!r} in the HDF5 file (keys: {', '.join(children) or 'none'})")
         return "table", k
     frame_keys = [k for k in children if k.startswith(_FRAME_PREFIX)]
@@ -205,107 +200,95 @@ def _hdf_layout(store: pd.HDFStore, path: Path, key: str | None):
     tables_ = [k for k in children if not k.startswith("_")]
     for preferred in ("FrameData", "df", "tracks"):
         if preferred in tables_:
-            return "table", preferred
+            return "table", "/" + preferred
     if len(tables_) == 1:
-        return "table", tables_[0]
+        return "table", "/" + tables_[0]
     raise DataFileError(f"{path}: cannot tell which HDF5 key holds the tracks (keys: {', '.join(tables_) or 'none'}); "
                         "pass key=...")
 
 
-def _hdf_is_table(store, key) -> bool:
-    storer = store.get_storer(key)
-    return bool(getattr(storer, "is_table", False))
+def _hdf_usecols(node, mapping: dict, source: str) -> list:
+    """The node's columns that a track table uses (the header is checked first, as for CSV)."""
+    _rename(pd.DataFrame(columns=node.columns), mapping, source)
+    return _file_columns(mapping, node.columns) or []
+
+
+def _hdf_mask(df, mapping, flows, frames) -> np.ndarray | None:
+    """Rows of ``df`` in the selection (None: all)."""
+    keep = None
+    if frames is not None:
+        lo, hi = frames
+        f = pd.to_numeric(df[mapping.get("frame", "frame")], errors="coerce").to_numpy(float)
+        keep = np.ones(len(df), bool)
+        if lo is not None:
+            keep &= f >= lo
+        if hi is not None:
+            keep &= f < hi
+    if flows is not None:
+        qcol = mapping.get("flow_id", "flow_id")
+        sel = df[qcol].isin(list(flows)).to_numpy() if qcol in df.columns else \
+            np.full(len(df), 0 in set(flows))
+        keep = sel if keep is None else keep & sel
+    return keep
 
 
 def _hdf_chunks(path: Path, mapping: dict, key, chunk_rows, flows, frames):
-    store = _hdf_open(path)
-    try:
-        kind, what = _hdf_layout(store, path, key)
+    """(chunk with the file's column names, row numbers in the file) pairs."""
+    from ._hdf5 import open_h5, table_node
+
+    source = str(path)
+    with open_h5(path, "track file") as f:
+        kind, what = _hdf_layout(f, path, key)
         if kind == "frames":
             nums = what
             if frames is not None:
                 lo, hi = frames
                 nums = [n for n in nums if (lo is None or n >= lo) and (hi is None or n < hi)]
-            buf, nbuf = [], 0
+            buf, nbuf, offset = [], 0, 0
             for n in nums:
-                try:
-                    part = store.select(f"{_FRAME_PREFIX}{n}")
-                except Exception as exc:
-                    raise DataFileError(f"{path}: frame table {_FRAME_PREFIX}{n} unreadable ({type(exc).__name__}; truncated?)") from None
+                node = table_node(f, f"/{_FRAME_PREFIX}{n}", source)
+                part = node.read(_hdf_usecols(node, mapping, f"{source} (node {_FRAME_PREFIX}{n})"))
                 buf.append(part)
                 nbuf += len(part)
                 if chunk_rows is not None and nbuf >= chunk_rows:
-                    yield _hdf_filter(pd.concat(buf, ignore_index=True), mapping, flows)
+                    yield _hdf_select(pd.concat(buf, ignore_index=True), offset, mapping, flows, None)
+                    offset += nbuf
                     buf, nbuf = [], 0
             if buf:
-                yield _hdf_filter(pd.concat(buf, ignore_index=True), mapping, flows)
+                yield _hdf_select(pd.concat(buf, ignore_index=True), offset, mapping, flows, None)
             return
-        k = what
-        try:
-            is_table = _hdf_is_table(store, k)
-            if not is_table:
-                yield _hdf_filter(_hdf_frame_filter(store.select(k), mapping, frames), mapping, flows)
-                return
-            nrows = store.get_storer(k).nrows
-            where = _hdf_where(store, k, mapping, flows, frames)
-            step = nrows if chunk_rows is None else max(1, int(chunk_rows))
-            for start in range(0, max(nrows, 1), step):
-                part = store.select(k, where=where, start=start, stop=min(nrows, start + step)) if where else \
-                    store.select(k, start=start, stop=min(nrows, start + step))
-                if not where:
-                    part = _hdf_filter(_hdf_frame_filter(part, mapping, frames), mapping, flows)
-                part.index = pd.RangeIndex(start, start + len(part)) if not where else part.index
-                yield part
-        except DataFileError:
-            raise
-        except Exception as exc:
-            raise DataFileError(f"{path}: HDF5 table {k!r} unreadable ({type(exc).__name__}: "
-                                f"{str(exc).splitlines()[0] if str(exc) else ''}; truncated?)") from None
-    finally:
-        store.close()
+        node = table_node(f, what, source)
+        usecols = _hdf_usecols(node, mapping, source)
+        selcols = [c for c, on in ((mapping.get("frame", "frame"), frames is not None),
+                                   (mapping.get("flow_id", "flow_id"), flows is not None))
+                   if on and c in node.columns]
+        nrows = node.nrows
+        step = nrows if chunk_rows is None else max(1, int(chunk_rows))
+        yielded = False
+        for start in range(0, nrows, max(step, 1)):
+            stop = min(nrows, start + step)
+            keep = None
+            if flows is not None or frames is not None:
+                # the selection columns first: a chunk with no selected row is not read further
+                keep = _hdf_mask(node.read(selcols, start, stop), mapping, flows, frames)
+                if not keep.any():
+                    continue
+            part = node.read(usecols, start, stop)
+            rows = np.arange(start, stop, dtype=np.int64)
+            if keep is not None and not keep.all():
+                part, rows = part[keep], rows[keep]
+            yielded = True
+            yield part, rows
+        if not yielded:  # an empty table or an empty selection: the columns still come back
+            yield node.read(usecols, 0, 0), np.zeros(0, np.int64)
 
 
-def _hdf_where(store, key, mapping, flows, frames):
-    storer = store.get_storer(key)
-    data_cols = set(getattr(storer, "data_columns", []) or [])
-    terms = []
-    fcol = mapping.get("frame", "frame")
-    if frames is not None and fcol in data_cols:
-        lo, hi = frames
-        if lo is not None:
-            terms.append(f"{fcol} >= {int(lo)}")
-        if hi is not None:
-            terms.append(f"{fcol} < {int(hi)}")
-    elif frames is not None:
-        return None
-    qcol = mapping.get("flow_id", "flow_id")
-    if flows is not None and qcol in data_cols:
-        terms.append(f"{qcol} in {list(map(int, flows))!r}")
-    elif flows is not None:
-        return None
-    return " & ".join(terms) or None
-
-
-def _hdf_frame_filter(df, mapping, frames):
-    if frames is None:
-        return df
-    fcol = mapping.get("frame", "frame")
-    lo, hi = frames
-    keep = np.ones(len(df), bool)
-    if lo is not None:
-        keep &= df[fcol].to_numpy() >= lo
-    if hi is not None:
-        keep &= df[fcol].to_numpy() < hi
-    return df[keep]
-
-
-def _hdf_filter(df, mapping, flows):
-    if flows is None:
-        return df
-    qcol = mapping.get("flow_id", "flow_id")
-    if qcol not in df.columns:
-        return df if 0 in set(flows) else df.iloc[:0]
-    return df[df[qcol].isin(list(flows))]
+def _hdf_select(df, offset, mapping, flows, frames):
+    rows = np.arange(offset, offset + len(df), dtype=np.int64)
+    keep = _hdf_mask(df, mapping, flows, frames)
+    if keep is not None and not keep.all():
+        return df[keep], rows[keep]
+    return df, rows
 
 
 # ----------------------------------------------------------------------------- public readers
@@ -355,12 +338,9 @@ def _raw_chunks(path, *, columns=None, key=None, chunk_rows=None, flows=None, fr
         except Exception as exc:
             raise DataFileError(f"{path}: Parquet data unreadable ({type(exc).__name__}; truncated?)") from None
         return
-    for part in _hdf_chunks(path, mapping, key, chunk_rows, flows, frames):
-        rows = part.index.to_numpy() if isinstance(part.index, pd.RangeIndex) else None
-        part = part.reset_index(drop=True)
+    for part, rows in _hdf_chunks(path, mapping, key, chunk_rows, flows, frames):
         out = _finish(part, mapping, source, offset, None, None)
-        if rows is not None and len(rows) == len(out):
-            out["row"] = rows
+        out["row"] = rows
         offset += len(part)
         yield out
 

@@ -1,0 +1,955 @@
+"""HDF5 tables read through h5py only: pandas stores without pickle (private).
+
+pandas (through PyTables) pickles two things into its HDF5 stores:
+
+* **object columns** of a "fixed" store (``df.to_hdf(...)`` without ``format='table'``), strings
+  included: the column is one variable-length byte array holding a pickle;
+* **node attributes** that are not numbers or plain strings: the column names of a "table" store
+  (``values_block_0_kind``, ``non_index_axes``, ...), its ``info``, ``index_cols``, ...  PyTables
+  unpickles any such attribute when it is read (``pickle.loads`` on whatever bytes end in ``.``).
+
+Neither ``pandas.read_hdf`` nor ``pandas.HDFStore`` nor PyTables' high-level API is used here, so
+none of that runs.  This module reads the same layouts with h5py, inspecting a node's layout and
+dtypes before it reads any data:
+
+* a pickled column (an HDF5 variable-length or opaque dataset, PyTables' ``PSEUDOATOM = 'object'``)
+  is refused when it is asked for, naming file, node and column; nothing of it is read;
+* an attribute that is needed (column names, dtypes, kinds, the string NaN marker) and holds a
+  pickle is *parsed*, never unpickled: :func:`literal_pickle` walks its opcodes with
+  :mod:`pickletools` and rebuilds only literals (str, bytes, numbers, None, booleans, lists,
+  tuples, dicts, sets).  Any opcode that would import a name or call something (``GLOBAL``,
+  ``STACK_GLOBAL``, ``REDUCE``, ``BUILD``, ``INST``, ``OBJ``, ``NEWOBJ``, ``EXT*``, ``PERSID``, ...)
+  makes the attribute refused, naming file, node and attribute.  Attributes that are not needed are
+  never looked at;
+* external links and virtual datasets (data from other files) are refused.
+
+Layouts: pandas "fixed" frames (``pandas_type = 'frame'``: ``axis0`` column names, ``axis1`` row
+index, ``block<i>_items`` / ``block<i>_values``, several blocks for several dtypes), pandas "table"
+frames (``pandas_type = 'frame_table'``: a compound ``table`` dataset with ``index``,
+``values_block_<i>`` and data columns; categoricals as codes with their categories under
+``meta/<column>/meta``), a compound HDF5 dataset (fields = columns) and a plain group of
+one-dimensional datasets (one per column).
+"""
+from __future__ import annotations
+
+import contextlib
+import pickletools
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..errors import DataFileError, SchemaError
+
+__all__ = ["PickledValue", "literal_pickle", "open_h5", "table_node", "pandas_nodes", "read_hdf_table",
+           "natural_key", "HDF5_SUFFIXES"]
+
+HDF5_SUFFIXES = (".h5", ".hdf5", ".hdf")
+
+
+# ----------------------------------------------------------------------------- pickle, parsed
+class PickledValue(Exception):
+    """A pickle that holds more than literals (it would import or call something)."""
+
+
+class _NotPickle(Exception):
+    """Bytes that are not a well-formed pickle (plain text that happens to end in '.')."""
+
+
+_MARK = object()
+_CONST = {"NONE": None, "NEWTRUE": True, "NEWFALSE": False}
+_SCALAR = {"INT", "BININT", "BININT1", "BININT2", "LONG", "LONG1", "LONG4", "FLOAT", "BINFLOAT",
+           "STRING", "BINSTRING", "SHORT_BINSTRING", "UNICODE", "BINUNICODE", "SHORT_BINUNICODE",
+           "BINUNICODE8", "BINBYTES", "SHORT_BINBYTES", "BINBYTES8"}
+_MAX_OPS = 200_000
+
+
+def literal_pickle(data: bytes):
+    """The literal a pickle holds, rebuilt from its opcodes without unpickling.
+
+    Only str, bytes, int, float, bool, None, lists, tuples, dicts and sets are rebuilt.
+
+    Raises
+    ------
+    PickledValue
+        The pickle would import a name or call something (the message says what).
+    _NotPickle
+        ``data`` is not a well-formed pickle.
+
+    Examples
+    --------
+    >>> literal_pickle(b"(lp0\\nVx\\np1\\naVy\\np2\\na.")
+    ['x', 'y']
+    >>> import pickle
+    >>> literal_pickle(pickle.dumps({"a": (1, 2.5, None)}, protocol=4))
+    {'a': (1, 2.5, None)}
+    >>> literal_pickle(pickle.dumps(print))
+    Traceback (most recent call last):
+    ...
+    hopperflow.io._hdf5.PickledValue: it would import builtins.print
+    """
+    stack: list = []
+    memo: dict = {}
+
+    def pop_mark() -> list:
+        for i in range(len(stack) - 1, -1, -1):
+            if stack[i] is _MARK:
+                items = stack[i + 1:]
+                del stack[i:]
+                return items
+        raise _NotPickle("no MARK")
+
+    def top():
+        if not stack or stack[-1] is _MARK:
+            raise _NotPickle("stack underflow")
+        return stack[-1]
+
+    def pop():
+        v = top()
+        stack.pop()
+        return v
+
+    try:
+        ops = pickletools.genops(data)
+        for n, (op, arg, _pos) in enumerate(ops):
+            if n > _MAX_OPS:
+                raise _NotPickle("too long")
+            name = op.name
+            if name in ("PROTO", "FRAME"):
+                continue
+            if name == "STOP":
+                break
+            if name in _CONST:
+                stack.append(_CONST[name])
+            elif name in _SCALAR:
+                stack.append(arg)
+            elif name == "MARK":
+                stack.append(_MARK)
+            elif name == "POP":
+                if stack and stack[-1] is _MARK:
+                    stack.pop()
+                else:
+                    pop()
+            elif name == "POP_MARK":
+                pop_mark()
+            elif name == "DUP":
+                stack.append(top())
+            elif name == "EMPTY_LIST":
+                stack.append([])
+            elif name == "LIST":
+                stack.append(pop_mark())
+            elif name == "APPEND":
+                v = pop()
+                lst = top()
+                if not isinstance(lst, list):
+                    raise _NotPickle("APPEND to a non-list")
+                lst.append(v)
+            elif name == "APPENDS":
+                items = pop_mark()
+                lst = top()
+                if not isinstance(lst, list):
+                    raise _NotPickle("APPENDS to a non-list")
+                lst.extend(items)
+            elif name == "EMPTY_TUPLE":
+                stack.append(())
+            elif name == "TUPLE":
+                stack.append(tuple(pop_mark()))
+            elif name in ("TUPLE1", "TUPLE2", "TUPLE3"):
+                k = int(name[-1])
+                if len(stack) < k or any(v is _MARK for v in stack[-k:]):
+                    raise _NotPickle("stack underflow")
+                items = tuple(stack[-k:])
+                del stack[-k:]
+                stack.append(items)
+            elif name == "EMPTY_DICT":
+                stack.append({})
+            elif name == "DICT":
+                items = pop_mark()
+                if len(items) % 2:
+                    raise _NotPickle("odd DICT")
+                stack.append(dict(zip(items[::2], items[1::2])))
+            elif name == "SETITEM":
+                v = pop()
+                k = pop()
+                d = top()
+                if not isinstance(d, dict):
+                    raise _NotPickle("SETITEM on a non-dict")
+                d[k] = v
+            elif name == "SETITEMS":
+                items = pop_mark()
+                d = top()
+                if not isinstance(d, dict) or len(items) % 2:
+                    raise _NotPickle("bad SETITEMS")
+                d.update(zip(items[::2], items[1::2]))
+            elif name == "EMPTY_SET":
+                stack.append(set())
+            elif name == "ADDITEMS":
+                items = pop_mark()
+                s = top()
+                if not isinstance(s, set):
+                    raise _NotPickle("ADDITEMS to a non-set")
+                s.update(items)
+            elif name == "FROZENSET":
+                stack.append(frozenset(pop_mark()))
+            elif name in ("PUT", "BINPUT", "LONG_BINPUT"):
+                memo[arg] = top()
+            elif name == "MEMOIZE":
+                memo[len(memo)] = top()
+            elif name in ("GET", "BINGET", "LONG_BINGET"):
+                if arg not in memo:
+                    raise _NotPickle("GET of an unknown memo")
+                stack.append(memo[arg])
+            elif name in ("GLOBAL", "INST"):
+                raise PickledValue(f"it would import {_short(str(arg).replace(' ', '.'))}")
+            elif name == "STACK_GLOBAL":
+                mod, attr = (stack[-2], stack[-1]) if len(stack) >= 2 else ("?", "?")
+                raise PickledValue(f"it would import {_short(f'{mod}.{attr}')}")
+            else:  # REDUCE, BUILD, OBJ, NEWOBJ(_EX), EXT1/2/4, PERSID, BINPERSID, buffers
+                raise PickledValue(f"it holds a Python object (pickle opcode {name})")
+        else:
+            raise _NotPickle("no STOP")
+    except (PickledValue, _NotPickle):
+        raise
+    except (ValueError, TypeError, KeyError, IndexError, OverflowError, UnicodeDecodeError, EOFError) as exc:
+        raise _NotPickle(str(exc)) from None
+    if len(stack) != 1 or stack[0] is _MARK:
+        raise _NotPickle("not one value")
+    return stack[0]
+
+
+def _short(text: str, n: int = 60) -> str:
+    text = "".join(ch if ch.isprintable() else "?" for ch in text)
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
+def _looks_pickled(raw: bytes) -> bool:
+    # PyTables unpickles every bytes attribute that ends in '.'; binary pickles start with PROTO
+    return raw.endswith(b".") or raw.startswith(b"\x80")
+
+
+# ----------------------------------------------------------------------------- attributes
+_MISSING = object()
+
+
+class _Where:
+    """File and node, for messages."""
+
+    def __init__(self, source: str, node: str):
+        self.source = source
+        self.node = node if node.startswith("/") else "/" + node
+
+    def error(self, what: str, cls=DataFileError):
+        return cls(f"{self.source}: node {self.node!r}: {what}")
+
+    def child(self, name: str) -> "_Where":
+        return _Where(self.source, self.node.rstrip("/") + "/" + name)
+
+
+def _raw_attr(obj, name: str, where: _Where):
+    try:
+        if name not in obj.attrs:
+            return _MISSING
+        return obj.attrs[name]
+    except Exception as exc:  # h5py raises OSError/TypeError for types it cannot convert
+        raise where.error(f"attribute {name!r} unreadable ({type(exc).__name__})") from None
+
+
+def attr_value(obj, name: str, where: _Where, default=None):
+    """A needed attribute as a Python value: numbers, text, or the literal of a pickled value.
+
+    A pickle that is more than a literal raises :class:`DataFileError` naming file, node and
+    attribute; it is never unpickled.
+    """
+    import h5py
+
+    raw = _raw_attr(obj, name, where)
+    if raw is _MISSING or isinstance(raw, h5py.Empty):
+        return default
+    if isinstance(raw, np.void) or (isinstance(raw, np.ndarray) and raw.dtype.kind == "V"):
+        data = raw.tobytes()
+        opaque = True
+    elif isinstance(raw, (bytes, np.bytes_)):
+        data = bytes(raw)
+        opaque = False
+    elif isinstance(raw, str):
+        return raw
+    elif isinstance(raw, np.generic):
+        return raw.item()
+    elif isinstance(raw, np.ndarray):
+        if raw.dtype.kind == "S" and raw.size == 1:
+            data, opaque = bytes(raw.reshape(-1)[0]), False
+        elif raw.dtype.kind in "iufb":
+            return raw.tolist()
+        else:
+            raise where.error(f"attribute {name!r} has an unexpected type ({raw.dtype})")
+    else:
+        raise where.error(f"attribute {name!r} has an unexpected type ({type(raw).__name__})")
+    if data in (b"0", b"0."):  # PyTables' own exception to its unpickling rule
+        return data.decode()
+    if _looks_pickled(data):
+        try:
+            return literal_pickle(data)
+        except PickledValue as exc:
+            raise where.error(f"attribute {name!r} holds a pickled Python object ({exc}); refused, "
+                              "nothing of it is evaluated (the file was not written by pandas, or was altered)") from None
+        except _NotPickle:
+            pass
+    if opaque:
+        raise where.error(f"attribute {name!r} holds opaque bytes, not text")
+    return data.decode("utf-8", "replace")
+
+
+def _text(obj, name, where, default=None):
+    v = attr_value(obj, name, where, default)
+    if v is None or isinstance(v, str):
+        return v
+    if isinstance(v, bytes):
+        return v.decode("utf-8", "replace")
+    raise where.error(f"attribute {name!r} must be text, got a {type(v).__name__}")
+
+
+def _names(obj, name, where) -> list:
+    v = attr_value(obj, name, where, _MISSING)
+    if v is _MISSING:
+        raise where.error(f"attribute {name!r} (column names) is missing; not a pandas table")
+    if not isinstance(v, (list, tuple)) or not all(isinstance(x, (str, int, float)) and not isinstance(x, bool)
+                                                   for x in v):
+        raise where.error(f"attribute {name!r} must be a list of column names")
+    return list(v)
+
+
+def _int(obj, name, where, default=None):
+    v = attr_value(obj, name, where, default)
+    try:
+        return int(v) if v is not None else None
+    except (TypeError, ValueError):
+        raise where.error(f"attribute {name!r} must be an integer") from None
+
+
+# ----------------------------------------------------------------------------- files and nodes
+@contextlib.contextmanager
+def open_h5(path, what: str = "HDF5 file"):
+    """h5py.File opened read-only; :class:`DataFileError` for anything that is not one."""
+    import h5py
+
+    path = Path(path)
+    if not path.exists():
+        raise DataFileError(f"{path}: no such file")
+    if path.is_dir():
+        raise DataFileError(f"{path}: is a folder, not a {what}")
+    try:
+        f = h5py.File(path, "r")
+    except Exception as exc:
+        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        m = re.search(r"\(([^()]*)\)\s*$", detail)
+        reason = m.group(1) if m else detail
+        raise DataFileError(f"{path}: not a readable HDF5 file ({_short(reason, 80)}; truncated?)") from None
+    try:
+        yield f
+    finally:
+        with contextlib.suppress(Exception):
+            f.close()
+
+
+def _get(group, name: str, where: _Where):
+    """The object at ``name`` (None if absent), refusing external links and virtual datasets."""
+    import h5py
+
+    parts = [p for p in name.strip("/").split("/") if p]
+    obj = group
+    for i, part in enumerate(parts):
+        if not isinstance(obj, h5py.Group):
+            return None
+        try:
+            link = obj.get(part, getlink=True)
+        except Exception:
+            link = None
+        if link is None:
+            return None
+        here = "/" + "/".join(parts[: i + 1])
+        if isinstance(link, h5py.ExternalLink):
+            raise DataFileError(f"{where.source}: node {here!r} is a link into another file "
+                                f"({_short(link.filename)}); refused")
+        try:
+            obj = obj[part]
+        except Exception as exc:
+            raise DataFileError(f"{where.source}: node {here!r} unreadable ({type(exc).__name__}; truncated?)") from None
+    if isinstance(obj, h5py.Dataset) and obj.is_virtual:
+        raise DataFileError(f"{where.source}: node {obj.name!r} is a virtual dataset (data from other files); refused")
+    return obj
+
+
+def _is_pickled_dataset(ds) -> bool:
+    import h5py
+
+    if ds.dtype.kind in "OV" and ds.dtype.names is None:
+        if h5py.check_string_dtype(ds.dtype) is not None:
+            return False  # variable-length text (h5py's own), not a pickle
+        return True
+    try:
+        pseudo = ds.attrs.get("PSEUDOATOM")
+    except Exception:
+        pseudo = None
+    return pseudo is not None and bytes(np.asarray(pseudo).tobytes()).rstrip(b"\0") == b"object"
+
+
+def _pickled_column(where: _Where, column) -> SchemaError:
+    return SchemaError(f"{where.source}: node {where.node!r}, column {column!r}: stored as pickled Python objects "
+                       "(pandas' 'fixed' HDF5 format keeps text and objects that way); refused, nothing of it is read: "
+                       "save the table with format='table' or as Parquet")
+
+
+def _read(ds, sel, where: _Where):
+    try:
+        return ds[sel]
+    except MemoryError:
+        raise where.error("too large to read into memory") from None
+    except Exception as exc:
+        detail = str(exc).splitlines()[0] if str(exc) else ""
+        raise where.error(f"data unreadable ({type(exc).__name__}{': ' + _short(detail, 80) if detail else ''}; "
+                          "truncated?)") from None
+
+
+def _decode_strings(a: np.ndarray, encoding: str, errors: str, nan_rep) -> np.ndarray:
+    """Fixed-width bytes (or h5py's variable-length text) as an object array of str; the string
+    ``nan_rep`` (pandas' marker of a missing value) as NaN."""
+    if a.dtype.kind == "S":
+        try:
+            out = np.char.decode(a, encoding, errors).astype(object)
+        except LookupError:
+            out = np.char.decode(a, "utf-8", "replace").astype(object)
+    else:
+        out = np.array([b.decode(encoding, errors) if isinstance(b, bytes) else str(b) for b in a.reshape(-1).tolist()],
+                       dtype=object).reshape(a.shape)
+    if nan_rep is not None and out.size:
+        out[out == nan_rep] = np.nan
+    return out
+
+
+def _fix_kind(a: np.ndarray, dtype_name, ds=None):
+    """Stored values to what pandas wrote: bool, datetime64, timedelta64."""
+    if dtype_name:
+        d = str(dtype_name)
+        if d == "bool" and a.dtype.kind in "iu":
+            return a.astype(bool)
+        if d.startswith("datetime64") and a.dtype.kind in "iu":
+            unit = d[len("datetime64"):] or "[ns]"
+            if re.fullmatch(r"\[(ns|us|ms|s)\]", unit):
+                return a.astype(np.int64, copy=False).view(f"M8{unit}")
+        if d.startswith("timedelta64") and a.dtype.kind in "iu":
+            unit = d[len("timedelta64"):] or "[ns]"
+            if re.fullmatch(r"\[(ns|us|ms|s)\]", unit):
+                return a.astype(np.int64, copy=False).view(f"m8{unit}")
+    return a
+
+
+def natural_key(name: str):
+    """Sort key that puts ``Frame_2`` before ``Frame_10``."""
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name)]
+
+
+class _Node:
+    """A table in the file: column names and row count known before any data is read."""
+
+    kind = "?"
+    columns: list
+    nrows: int
+    index_name = None
+
+    def read(self, columns=None, start: int = 0, stop: int | None = None) -> pd.DataFrame:
+        raise NotImplementedError
+
+    def _span(self, start, stop):
+        start = max(0, int(start or 0))
+        stop = self.nrows if stop is None else min(self.nrows, int(stop))
+        return start, max(start, stop)
+
+    def _want(self, columns):
+        if columns is None:
+            return list(self.columns)
+        unknown = [c for c in columns if c not in self.columns]
+        if unknown:
+            raise self.where.error(f"no column {unknown[0]!r}", SchemaError)
+        return list(columns)
+
+
+class _FixedFrame(_Node):
+    """pandas 'fixed' frame: axis0 (names), axis1 (index), block<i>_items / block<i>_values."""
+
+    kind = "fixed"
+
+    def __init__(self, group, where: _Where):
+        self.g = group
+        self.where = where
+        if _int(group, "ndim", where, 2) != 2:
+            raise where.error("not a two-dimensional pandas frame")
+        self.encoding = _text(group, "encoding", where) or "UTF-8"
+        self.errors = _text(group, "errors", where) or "strict"
+        if _text(group, "axis0_variety", where, "regular") != "regular":
+            raise where.error("column names are a MultiIndex; not supported")
+        self.columns = self._index("axis0", needed=True)
+        nblocks = _int(group, "nblocks", where)
+        if nblocks is None or not 0 <= nblocks <= 100_000:
+            raise where.error("attribute 'nblocks' missing or out of range; not a pandas frame")
+        self.blocks = []  # (dataset, [names], transposed, value_type, empty_shape)
+        self.where_col: dict = {}
+        nrows = None
+        import h5py
+
+        for i in range(nblocks):
+            items = self._index(f"block{i}_items", needed=True)
+            ds = _get(group, f"block{i}_values", where)
+            if not isinstance(ds, h5py.Dataset):
+                raise where.error(f"block{i}_values is missing (damaged file)")
+            bw = where.child(f"block{i}_values")
+            vt = _text(ds, "value_type", bw)
+            transposed = bool(_int(ds, "transposed", bw, 0))
+            shape = attr_value(ds, "shape", bw)
+            pickled = _is_pickled_dataset(ds)
+            if pickled:
+                n = None
+            elif shape is not None:
+                shape = tuple(int(s) for s in (shape if isinstance(shape, (list, tuple)) else [shape]))
+                n = shape[0] if transposed else (shape[1] if len(shape) > 1 else 0)
+            else:
+                if ds.ndim != 2:
+                    raise where.error(f"block{i}_values is not two-dimensional (damaged file)")
+                n = ds.shape[0] if transposed else ds.shape[1]
+                k = ds.shape[1] if transposed else ds.shape[0]
+                if k != len(items):
+                    raise where.error(f"block{i}_values holds {k} columns, block{i}_items names {len(items)}")
+                if ds.dtype.kind not in "iufbcS":
+                    raise where.error(f"block{i}_values has an unsupported type ({ds.dtype})")
+            if n is not None:
+                if nrows is not None and n != nrows:
+                    raise where.error(f"blocks of different lengths ({nrows} and {n} rows; damaged file)")
+                nrows = n
+            b = len(self.blocks)
+            self.blocks.append((ds, items, transposed, vt, shape, pickled))
+            for j, name in enumerate(items):
+                self.where_col[name] = (b, j)
+        missing = [c for c in self.columns if c not in self.where_col]
+        if missing:
+            raise where.error(f"column {missing[0]!r} is in no block (damaged file)")
+        if nrows is None:
+            ax1 = _get(group, "axis1", where)
+            nrows = int(ax1.shape[0]) if ax1 is not None and getattr(ax1, "ndim", 0) == 1 else 0
+        self.nrows = int(nrows)
+        self.index_name = self._index_name()
+
+    def _index(self, name: str, *, needed: bool) -> list:
+        import h5py
+
+        ds = _get(self.g, name, self.where)
+        w = self.where.child(name)
+        if not isinstance(ds, h5py.Dataset):
+            raise self.where.error(f"{name} is missing; not a pandas frame")
+        if _is_pickled_dataset(ds):
+            raise self.where.error(f"{name} (column names) is stored as pickled Python objects; refused, "
+                                   "nothing of it is read")
+        if ds.ndim != 1 or ds.shape[0] > 10_000_000:
+            raise w.error("not a one-dimensional index")
+        vals = _read(ds, (), w) if ds.shape[0] else np.zeros(0, ds.dtype)
+        if vals.dtype.kind == "S":
+            return [b.decode(self.encoding, self.errors) for b in vals.tolist()]
+        if vals.dtype.kind in "iu":
+            return [int(v) for v in vals.tolist()]
+        if vals.dtype.kind == "f":
+            return [float(v) for v in vals.tolist()]
+        raise w.error(f"column names of an unsupported type ({vals.dtype})")
+
+    def _index_name(self):
+        ax1 = _get(self.g, "axis1", self.where)
+        if ax1 is None:
+            return None
+        try:
+            name = attr_value(ax1, "name", self.where.child("axis1"))
+        except DataFileError:
+            return None  # only a name: a pickled one is ignored, never evaluated
+        return name if isinstance(name, str) else None
+
+    def read(self, columns=None, start=0, stop=None) -> pd.DataFrame:
+        want = self._want(columns)
+        start, stop = self._span(start, stop)
+        out = {}
+        cache: dict = {}
+        for c in want:
+            b, j = self.where_col[c]
+            ds, items, transposed, vt, shape, pickled = self.blocks[b]
+            if pickled:
+                raise _pickled_column(self.where, c)
+            if shape is not None:  # pandas writes a placeholder for an empty block
+                try:
+                    dt = np.dtype(vt) if vt else np.dtype(np.float64)
+                except TypeError:
+                    dt = np.dtype(np.float64)
+                arr = np.zeros(stop - start, dtype=dt if dt.kind in "iufbMm" else np.float64)
+            else:
+                if b not in cache and len(items) <= 8:
+                    sel = np.s_[start:stop, :] if transposed else np.s_[:, start:stop]
+                    cache[b] = _read(ds, sel, self.where.child(f"block{b}_values"))
+                if b in cache:
+                    block = cache[b]
+                    arr = block[:, j] if transposed else block[j, :]
+                else:
+                    sel = np.s_[start:stop, j] if transposed else np.s_[j, start:stop]
+                    arr = _read(ds, sel, self.where.child(f"block{b}_values"))
+                arr = _fixed_type(ds, arr)
+                if arr.dtype.kind == "S":
+                    arr = _decode_strings(arr, self.encoding, self.errors, None)
+                arr = _fix_kind(arr, vt)
+            out[c] = np.ascontiguousarray(arr)
+        return pd.DataFrame(out, index=pd.RangeIndex(start, stop), columns=want)
+
+
+def _fixed_type(ds, arr):
+    """PyTables writes bool arrays as an HDF5 bitfield, which h5py reads as uint8."""
+    import h5py
+
+    try:
+        if ds.id.get_type().get_class() == h5py.h5t.BITFIELD:
+            return arr.astype(bool)
+    except Exception:
+        pass
+    return arr
+
+
+class _PandasTable(_Node):
+    """pandas 'table' frame: a compound ``table`` dataset; column names in (parsed) attributes."""
+
+    kind = "table"
+
+    def __init__(self, group, where: _Where, *, depth: int = 0):
+        import h5py
+
+        self.g = group
+        self.where = where
+        ds = _get(group, "table", where)
+        if not isinstance(ds, h5py.Dataset) or ds.dtype.names is None:
+            raise where.error("no compound 'table' dataset; not a pandas table")
+        self.ds = ds
+        tw = self.tw = where.child("table")
+        if ds.ndim != 1:
+            raise tw.error("not one-dimensional (damaged file)")
+        self.nrows = int(ds.shape[0])
+        self.encoding = _text(group, "encoding", where) or "UTF-8"
+        self.errors = _text(group, "errors", where) or "strict"
+        self.col_nan = bool(attr_value(group, "data_col_nan_rep", where, False))
+        table_nan = attr_value(group, "nan_rep", where)
+        self.table_nan = table_nan if isinstance(table_nan, str) else "nan"
+        fields = list(ds.dtype.names)
+        self.cols: dict = {}  # column -> (field, position in the field or None)
+        order: list = []
+        for field in fields:
+            if field == "index":
+                continue
+            ft = ds.dtype.fields[field][0]
+            if field.startswith("values_block_"):
+                names = _names(ds, f"{field}_kind", tw)
+                width = int(np.prod(ft.shape)) if ft.shape else 1
+                if len(names) != width:
+                    raise tw.error(f"attribute '{field}_kind' names {len(names)} columns, the field holds {width}")
+                for j, n in enumerate(names):
+                    self.cols[n] = (field, j if ft.shape else None)
+                    order.append(n)
+            else:
+                self.cols[field] = (field, 0 if ft.shape else None)
+                order.append(field)
+        # column order as pandas wrote it (non_index_axes = [(1, [names])])
+        nia = attr_value(group, "non_index_axes", where, None)
+        wanted = None
+        if isinstance(nia, list) and nia and isinstance(nia[0], tuple) and len(nia[0]) == 2 and \
+                isinstance(nia[0][1], list):
+            wanted = [c for c in nia[0][1] if c in self.cols]
+        self.columns = wanted + [c for c in order if c not in wanted] if wanted is not None else order
+        self.depth = depth
+        self.index_name = self._index_name()
+
+    def _index_name(self):
+        try:
+            info = attr_value(self.g, "info", self.where)
+        except DataFileError:
+            return None  # only a name: a pickled one is ignored, never evaluated
+        entry = info.get("index") if isinstance(info, dict) else None
+        name = entry.get("index_name") if isinstance(entry, dict) else None
+        return name if isinstance(name, str) else None
+
+    def _field_meta(self, field):
+        tw = self.tw
+        ft = self.ds.dtype.fields[field][0]
+        base = ft.base if ft.shape else ft
+        if base.kind in "OV" or (base.kind not in "iufbcS"):
+            return None  # refused when asked for
+        return (_text(self.ds, f"{field}_dtype", tw), _text(self.ds, f"{field}_meta", tw))
+
+    def _nan_rep(self, field):
+        if self.col_nan:
+            v = attr_value(self.ds, f"{field}_nan_rep", self.tw)
+            return v if isinstance(v, str) and v else None
+        return self.table_nan
+
+    def _categories(self, field):
+        import h5py
+
+        if self.depth > 0:
+            raise self.where.error("nested categorical metadata")
+        g = _get(self.g, f"meta/{field}/meta", self.where)
+        if not isinstance(g, h5py.Group):
+            raise self.tw.error(f"categories of field {field!r} are missing (meta/{field}/meta)")
+        node = _PandasTable(g, self.where.child(f"meta/{field}/meta"), depth=self.depth + 1)
+        if "values" not in node.columns:
+            raise node.where.error("no 'values' column (categories)")
+        cats = node.read(["values"])["values"]
+        return cats
+
+    def read(self, columns=None, start=0, stop=None) -> pd.DataFrame:
+        want = self._want(columns)
+        start, stop = self._span(start, stop)
+        fields = []
+        for c in want:
+            f = self.cols[c][0]
+            if f not in fields:
+                fields.append(f)
+        metas = {}
+        for f in fields:
+            m = self._field_meta(f)
+            if m is None:
+                c = next(c for c in want if self.cols[c][0] == f)
+                if self.ds.dtype.fields[f][0].base.kind in "OV":
+                    raise _pickled_column(self.where, c)
+                raise self.where.error(f"column {c!r} has an unsupported type ({self.ds.dtype.fields[f][0]})",
+                                       SchemaError)
+            metas[f] = m
+        if stop > start and fields:
+            raw = _read(self.ds.fields(fields), np.s_[start:stop], self.tw)
+        else:
+            raw = np.zeros(0, dtype=[(f, self.ds.dtype.fields[f][0]) for f in fields])
+        out = {}
+        for c in want:
+            f, j = self.cols[c]
+            a = raw[f]
+            a = a[:, j] if j is not None and a.ndim == 2 else a.reshape(len(a))
+            dtype_name, meta = metas[f]
+            if meta == "category":
+                cats = self._categories(f)
+                codes = np.asarray(a, np.int64)
+                bad = (codes < -1) | (codes >= len(cats))
+                if bad.any():
+                    pos = int(np.flatnonzero(bad)[0])
+                    raise SchemaError(f"{self.where.source}: node {self.where.node!r}, column {c!r}: row {start + pos}: "
+                                      f"category code {int(codes[pos])} out of range (damaged file)")
+                mask = cats.isna().to_numpy()
+                if mask.any():
+                    remap = np.full(len(cats), -1, np.int64)
+                    remap[~mask] = np.arange(int((~mask).sum()))
+                    codes = np.where(codes < 0, codes, remap[np.maximum(codes, 0)])
+                    cats = cats[~mask]
+                try:
+                    a = pd.Categorical.from_codes(codes, categories=pd.Index(cats.to_numpy()))
+                except (ValueError, TypeError) as exc:
+                    raise SchemaError(f"{self.where.source}: node {self.where.node!r}, column {c!r}: bad categories "
+                                      f"({_short(str(exc))})") from None
+            elif a.dtype.kind == "S":
+                a = _decode_strings(a, self.encoding, self.errors, self._nan_rep(f))
+            else:
+                a = _fix_kind(a, dtype_name)
+            out[c] = a
+        return pd.DataFrame(out, index=pd.RangeIndex(start, stop), columns=want)
+
+
+class _Compound(_Node):
+    """A compound HDF5 dataset (PyTables Table or h5py): one column per field."""
+
+    kind = "compound"
+
+    def __init__(self, ds, where: _Where):
+        self.ds = ds
+        self.where = where
+        if ds.ndim != 1:
+            raise where.error("a compound dataset must be one-dimensional")
+        self.nrows = int(ds.shape[0])
+        self.columns = list(ds.dtype.names)
+
+    def read(self, columns=None, start=0, stop=None) -> pd.DataFrame:
+        import h5py
+
+        want = self._want(columns)
+        start, stop = self._span(start, stop)
+        for c in want:
+            t = self.ds.dtype.fields[c][0]
+            if t.shape or (t.kind not in "iufbcS" and h5py.check_string_dtype(t) is None):
+                if t.kind in "OV" and h5py.check_string_dtype(t) is None:
+                    raise _pickled_column(self.where, c)
+                raise self.where.error(f"column {c!r} has an unsupported type ({t})", SchemaError)
+        raw = _read(self.ds.fields(want), np.s_[start:stop], self.where) if want else None
+        out = {}
+        for c in want:
+            a = raw[c]
+            if a.dtype.kind in "SO":
+                a = _decode_strings(a, "utf-8", "replace", None)
+            out[c] = a
+        return pd.DataFrame(out, index=pd.RangeIndex(start, stop), columns=want)
+
+
+class _Columns(_Node):
+    """A plain HDF5 group with one one-dimensional dataset per column."""
+
+    kind = "columns"
+
+    def __init__(self, group, where: _Where):
+        import h5py
+
+        self.where = where
+        self.ds = {}
+        for name in group.keys():
+            obj = _get(group, name, where)
+            if isinstance(obj, h5py.Dataset):
+                self.ds[name] = obj
+        if not self.ds:
+            raise DataFileError(f"{where.source}: the HDF5 file holds no table and no column datasets"
+                                + (f" under {where.node!r}" if where.node != "/" else ""))
+        lengths = {}
+        for name, d in self.ds.items():
+            lengths[name] = d.shape[0] if d.ndim else 1
+            if d.ndim > 1:
+                raise where.child(name).error(f"a column dataset must be one-dimensional, got shape {d.shape}")
+        if len(set(lengths.values())) != 1:
+            raise DataFileError(f"{where.source}: the HDF5 column datasets have different lengths "
+                                f"{sorted(set(lengths.values()))}")
+        self.nrows = int(next(iter(lengths.values())))
+        self.columns = list(self.ds)
+
+    def read(self, columns=None, start=0, stop=None) -> pd.DataFrame:
+        import h5py
+
+        want = self._want(columns)
+        start, stop = self._span(start, stop)
+        out = {}
+        for c in want:
+            d = self.ds[c]
+            w = self.where.child(c)
+            if _is_pickled_dataset(d):
+                raise _pickled_column(self.where, c)
+            if d.dtype.kind not in "iufbcS" and h5py.check_string_dtype(d.dtype) is None:
+                raise w.error(f"column {c!r} has an unsupported type ({d.dtype})", SchemaError)
+            a = _read(d, np.s_[start:stop] if d.ndim else (), w)
+            a = np.atleast_1d(a)
+            if a.dtype.kind in "SO":
+                a = _decode_strings(a, "utf-8", "replace", None)
+            out[c] = _fixed_type(d, a)
+        return pd.DataFrame(out, index=pd.RangeIndex(start, stop), columns=want)
+
+
+def table_node(f, name: str, source: str) -> _Node:
+    """The table stored at ``name``: a pandas frame (fixed or table), a compound dataset, or a
+    group of column datasets.  Only attributes and shapes are read."""
+    import h5py
+
+    where = _Where(source, name)
+    obj = _get(f, name, where) if name.strip("/") else f
+    if obj is None:
+        raise DataFileError(f"{source}: no node {name!r} in the HDF5 file")
+    if isinstance(obj, h5py.Dataset):
+        if obj.dtype.names is not None:
+            return _Compound(obj, where)
+        raise where.error("a single dataset, not a table (give the group that holds the columns)")
+    ptype = _text(obj, "pandas_type", where)
+    if ptype is None:
+        return _Columns(obj, where)
+    if ptype == "frame":
+        return _FixedFrame(obj, where)
+    if ptype in ("frame_table", "series_table"):
+        table_type = _text(obj, "table_type", where)
+        if table_type not in (None, "appendable_frame", "appendable_multiframe", "appendable_series",
+                              "appendable_multiseries", "worm"):
+            raise where.error(f"pandas table type {table_type!r} is not supported")
+        return _PandasTable(obj, where)
+    raise where.error(f"pandas object of type {ptype!r}, not a data frame (store a DataFrame)")
+
+
+def pandas_nodes(f, source: str) -> list[str]:
+    """Paths of the pandas nodes in the file (groups with a ``pandas_type``), not descending into
+    one; naturally sorted."""
+    import h5py
+
+    found: list[str] = []
+
+    def walk(group, path, depth):
+        if depth > 32:
+            return
+        for name in sorted(group.keys(), key=natural_key):
+            try:
+                link = group.get(name, getlink=True)
+            except Exception:
+                continue
+            if isinstance(link, (h5py.ExternalLink, h5py.SoftLink)):
+                continue
+            try:
+                obj = group[name]
+            except Exception:
+                continue
+            if not isinstance(obj, h5py.Group):
+                continue
+            sub = f"{path}/{name}"
+            try:
+                is_pandas = "pandas_type" in obj.attrs
+            except Exception:
+                is_pandas = False
+            if is_pandas:
+                found.append(sub)
+            else:
+                walk(obj, sub, depth + 1)
+
+    walk(f, "", 0)
+    return found
+
+
+def read_hdf_table(path, key: str | None = None, *, what: str = "table") -> pd.DataFrame:
+    """Read a whole table from an HDF5 file without pandas' or PyTables' readers.
+
+    ``key`` names the node (a pandas store key, a compound dataset or a group of column
+    datasets).  Without it: the only pandas node, or all pandas nodes one after another (a store
+    with one node per frame), or the root's column datasets.  A pandas index with a name that is
+    not also a column comes back as the index (so that callers may lift it).
+    """
+    path = Path(path)
+    source = str(path)
+    with open_h5(path, what) as f:
+        if key is not None:
+            k = "/" + key.strip("/")
+            if _get(f, k, _Where(source, k)) is None:
+                nodes = pandas_nodes(f, source) or ["/" + n for n in list(f.keys())[:10]]
+                raise DataFileError(f"{path}: no node {key!r} in the HDF5 store (nodes: {', '.join(nodes[:10]) or 'none'})")
+            names = [k]
+        else:
+            names = pandas_nodes(f, source) or ["/"]
+        parts = []
+        for name in names:
+            node = table_node(f, name, source)
+            df = node.read()
+            if node.index_name and node.index_name not in df.columns and node.kind in ("fixed", "table"):
+                idx = _index_values(f, node)
+                if idx is not None:
+                    df.index = pd.Index(idx, name=node.index_name)
+            parts.append(df)
+    if len(parts) == 1:
+        return parts[0]
+    return pd.concat(parts, ignore_index=not any(p.index.name for p in parts))
+
+
+def _index_values(f, node):
+    """Numeric index values of a pandas node (None where not plain numbers)."""
+    try:
+        if node.kind == "fixed":
+            ds = _get(node.g, "axis1", node.where)
+            if ds is None or _is_pickled_dataset(ds) or ds.dtype.kind not in "iuf" or ds.ndim != 1:
+                return None
+            vals = _read(ds, (), node.where.child("axis1"))
+        else:
+            if "index" not in node.ds.dtype.names or node.ds.dtype.fields["index"][0].kind not in "iuf":
+                return None
+            vals = _read(node.ds.fields(["index"]), (), node.tw)["index"]
+        return vals if len(vals) == node.nrows else None
+    except DataFileError:
+        return None
