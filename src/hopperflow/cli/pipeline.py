@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from ._common import echo_json, echo_table
+from ._events import segmentation_options
 
 
 def _read_starts(path):
@@ -44,7 +45,7 @@ def _is_mass_series(path, key) -> bool:
 
 @click.command("analyze")
 @click.argument("tracks", type=click.Path(dir_okay=False))
-@click.option("--fps", type=float, default=130.0, show_default=True, help="Frame rate, frames/s.")
+@segmentation_options
 @click.option("--outlet-center", type=(float, float), default=None, help="Outlet centre X Y, track units (tracks input).")
 @click.option("--outlet-width", type=float, default=None, help="Outlet width D, track units (tracks input).")
 @click.option("--out", "out", type=click.Path(dir_okay=False), required=True, help="Event table (.parquet or .csv).")
@@ -59,23 +60,20 @@ def _is_mass_series(path, key) -> bool:
 @click.option("--chunk-rows", type=int, default=None, help="Read the file this many rows at a time.")
 @click.option("--by", type=click.Choice(["flow", "frame"]), default="flow", show_default=True,
               help="With --chunk-rows: chunks of whole flows, or of frame ranges.")
-@click.option("--w-zero", type=float, default=None, help="Zero-flow threshold, m_L/s (default: segment's).")
-@click.option("--min-pause", type=float, default=None, help="Shortest pause, s (default: segment's).")
 @click.option("--split/--no-split", default=None,
               help="Cut each recording (flow_id, or the whole file without it) into flows at 5 s quiet periods "
                    "or at the --starts frames (default: split when there is no flow_id column).")
 @click.option("--strict", is_flag=True, help="Stop at the first bad row instead of skipping its flow.")
 @click.option("--json", "as_json", is_flag=True, help="Print the run report as JSON.")
 @click.option("--progress/--no-progress", default=True, help="Progress bar on chunked reads.")
-def analyze(tracks, fps, outlet_center, outlet_width, out, mass_out, y_up, pixel_scale, diameters, starts, key,
-            chunk_rows, by, w_zero, min_pause, split, strict, as_json, progress):
+def analyze(tracks, segmentation, segmentation_given, outlet_center, outlet_width, out, mass_out, y_up, pixel_scale,
+            diameters, starts, key, chunk_rows, by, split, strict, as_json, progress):
     """Tracked grains -> ejected mass M(t) -> flows, pauses and clogs (event table).
 
     TRACKS is a trackpy table (frame, particle, x, y, diameter or size class), or an already
     reduced mass series (flow_id, frame, t, mass; recognised by its columns), which goes straight
     to the segmentation.
     """
-    from .. import events as E
     from ..errors import ParameterError
     from ..io.events import write_events
     from ..io.mass import write_mass
@@ -88,14 +86,14 @@ def analyze(tracks, fps, outlet_center, outlet_width, out, mass_out, y_up, pixel
         from ..pipeline.analyze import mass_to_events
 
         mass = read_mass(tracks)
-        ev = mass_to_events(mass, fps=fps, w_zero=E.DEFAULT_W_ZERO if w_zero is None else w_zero,
-                            min_pause=E.DEFAULT_MIN_PAUSE if min_pause is None else min_pause, source=str(tracks))
+        ev = mass_to_events(mass, segmentation=segmentation, source=str(tracks))
         write_events(ev, out)
         if mass_out is not None:
             write_mass(mass, mass_out)
         n_flows = int(ev["flow_id"].nunique()) if len(ev) else 0
         if as_json:
-            echo_json({"input": "mass series", "n_flows_analysed": n_flows, "events": len(ev)})
+            echo_json({"input": "mass series", "n_flows_analysed": n_flows, "events": len(ev),
+                       "event_definition": {**segmentation.as_dict(), "name": segmentation.name}})
         else:
             echo_table([("input", "mass series", ""), ("flows analysed", n_flows, ""), ("events", len(ev), "rows")])
             click.echo(f"events written to {out}")
@@ -103,7 +101,7 @@ def analyze(tracks, fps, outlet_center, outlet_width, out, mass_out, y_up, pixel
     if outlet_center is None or outlet_width is None:
         raise ParameterError("options --outlet-center X Y and --outlet-width D are required for a tracks table")
 
-    meta = TrackMetadata(outlet_center=outlet_center, outlet_width=outlet_width, fps=fps, pixel_scale=pixel_scale,
+    meta = TrackMetadata(outlet_center=outlet_center, outlet_width=outlet_width, fps=segmentation.fps, pixel_scale=pixel_scale,
                          diameters=diameters, y_up=y_up)
     for p in (out, mass_out):
         if p is not None and Path(p).suffix.lower() not in (".parquet", ".pq", ".csv"):
@@ -114,8 +112,7 @@ def analyze(tracks, fps, outlet_center, outlet_width, out, mass_out, y_up, pixel
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", PipelineWarning)
         res = analyze_tracks(tracks, meta, starts=start_map, key=key, chunk_rows=chunk_rows, by=by,
-                             w_zero=E.DEFAULT_W_ZERO if w_zero is None else w_zero,
-                             min_pause=E.DEFAULT_MIN_PAUSE if min_pause is None else min_pause,
+                             segmentation=segmentation,
                              keep_mass=mass_out is not None, on_error="raise" if strict else "skip",
                              progress=progress and chunk_rows is not None, split=split)
     for w in caught:
@@ -125,6 +122,7 @@ def analyze(tracks, fps, outlet_center, outlet_width, out, mass_out, y_up, pixel
     if mass_out is not None:
         write_mass(res.mass, mass_out)
     rep = res.report.as_dict()
+    rep["event_definition"] = {**segmentation.as_dict(), "name": segmentation.name}
     if as_json:
         echo_json(rep)
     else:
@@ -135,25 +133,63 @@ def analyze(tracks, fps, outlet_center, outlet_width, out, mass_out, y_up, pixel
     return 0
 
 
+def _read_event_tables(paths, segmentation, segmentation_given):
+    """Read one or more event tables made with one event definition (else a one-line error)."""
+    import pandas as pd
+
+    from ..events import event_definition, with_event_definition
+    from ..io.events import read_events
+    from ..segmentation import check_same_definition
+
+    tables, defs = [], {}
+    for path in paths:
+        ev = read_events(path)
+        defs[str(path)] = event_definition(ev)
+        tables.append(ev)
+    if segmentation_given:
+        defs["the command line"] = segmentation
+    definition = check_same_definition(defs) or segmentation
+    if len(tables) == 1:
+        ev = tables[0]
+    else:
+        shift, parts = 0, []
+        for ev in tables:
+            # flows of different files are different flows: keep their ids apart
+            ids = ev["flow_id"].to_numpy()
+            if len(ev) and shift and ids.min() < shift:
+                ev = ev.assign(flow_id=ids - ids.min() + shift)
+            parts.append(ev)
+            if len(ev):
+                shift = int(ev["flow_id"].max()) + 1
+        ev = pd.concat(parts, ignore_index=True)
+    return with_event_definition(ev, definition), definition
+
+
 @click.command("stats")
-@click.argument("events", type=click.Path(dir_okay=False))
+@click.argument("events", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@segmentation_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 @click.option("--plots", "plots", type=click.Path(file_okay=False), default=None,
               help="Write Fig. 2(b)-(e) per outlet size (and Fig. 1b with --mass) into DIR.")
 @click.option("--mass", "mass_path", type=click.Path(dir_okay=False), default=None,
               help="Mass series (from analyze --mass-out) for the flow-rate histogram.")
-@click.option("--fps", type=float, default=130.0, show_default=True, help="Frame rate of --mass, frames/s.")
 @click.option("--level", type=float, default=0.95, show_default=True, help="Confidence level.")
 @click.option("--fp-fit", is_flag=True, help="With --mass: fit the flow-rate histograms by the Fokker-Planck "
               "quasi-stationary density (Fig. 3a).")
-def stats(events, as_json, plots, mass_path, fps, level, fp_fit):
-    """Statistics per outlet size: p, tau_F, tau_P, m_F with intervals, pause shares, four-state comparison."""
-    from ..io.events import read_events
+def stats(events, segmentation, segmentation_given, as_json, plots, mass_path, level, fp_fit):
+    """Statistics per outlet size: p, tau_F, tau_P, m_F with intervals, pause shares, four-state comparison.
+
+    EVENTS are one or more event tables; tables made with different event definitions are refused
+    (their statistics do not mean the same thing).  The segmentation options state the definition
+    of tables that do not record one (CSV), and are checked against those that do.
+    """
     from ..pipeline.stats import flow_rate_histogram, flow_statistics
 
-    ev = read_events(events)
-    results = flow_statistics(ev, level=level, source=str(events))
-    out = {"groups": [r.as_dict() for r in results]}
+    ev, definition = _read_event_tables(events, segmentation, segmentation_given)
+    fps = definition.fps if hasattr(definition, "fps") else segmentation.fps
+    results = flow_statistics(ev, level=level, source=", ".join(map(str, events)))
+    out = {"groups": [r.as_dict() for r in results],
+           "event_definition": {**definition.as_dict(), "name": definition.name}}
     mass = None
     if mass_path is not None:
         from ..io.mass import read_mass

@@ -187,10 +187,11 @@ def _propose_starts(m: np.ndarray, fps: float, w_zero: float, l_end: int, tol: f
     return ks
 
 
-def split_recordings(mass: pd.DataFrame, fps: float, *, starts: dict | None = None,
-                     w_zero: float = _events.DEFAULT_W_ZERO, min_pause: float = _events.DEFAULT_MIN_PAUSE,
-                     end_quiet: float = _events.DEFAULT_END_QUIET, tol: float = DEFAULT_START_TOL,
-                     report: PipelineReport | None = None, source: str = "tracks") -> pd.DataFrame:
+def split_recordings(mass: pd.DataFrame, fps: float | None = None, *, starts: dict | None = None,
+                     segmentation=None, w_zero: float | None = None, min_pause: float | None = None,
+                     end_quiet: float | None = None, min_flow_mass: float | None = None,
+                     tol: float = DEFAULT_START_TOL, report: PipelineReport | None = None,
+                     source: str = "tracks") -> pd.DataFrame:
     """Cut recordings that hold several flows into one mass series per flow.
 
     A flow is over once no mass passes for ``end_quiet`` s (the segmentation's rule); the next flow
@@ -207,8 +208,11 @@ def split_recordings(mass: pd.DataFrame, fps: float, *, starts: dict | None = No
     starts : dict, optional
         ``recording id -> start frame or list of start frames``; a recording with given starts is
         cut exactly there (flow i runs from start i to start i+1 - 1).
-    w_zero, min_pause, end_quiet, tol
-        Segmentation and start-detection settings (m_L/s, s, s, m_L).
+    segmentation : Segmentation, optional
+        The event definition (default ``Segmentation()``); ``fps``, ``w_zero``, ``min_pause``,
+        ``end_quiet`` and ``min_flow_mass`` (1/s, m_L/s, s, s, m_L) replace single fields.
+    tol : float
+        Start-detection tolerance, m_L (see :func:`first_motion`).
     report : PipelineReport, optional
         Gets a note per recording cut into several flows, and the recordings without motion.
 
@@ -228,8 +232,9 @@ def split_recordings(mass: pd.DataFrame, fps: float, *, starts: dict | None = No
     [20, 920]
     """
     report = PipelineReport(source=source) if report is None else report
-    seg = _events._segment_settings(fps, w_zero, min_pause, end_quiet)
-    l_end = seg["l_end"]
+    definition = _events.resolve_segmentation(segmentation, fps=fps, w_zero=w_zero, min_pause=min_pause,
+                                              end_quiet=end_quiet, min_flow_mass=min_flow_mass)
+    fps, w_zero, l_end = definition.fps, definition.w_zero, definition.frames_end_quiet
     if len(mass) == 0:
         return mass
     fid = mass["flow_id"].to_numpy()
@@ -262,8 +267,7 @@ def split_recordings(mass: pd.DataFrame, fps: float, *, starts: dict | None = No
                 bounds = ks + [e - s]
                 offs = np.r_[0, np.cumsum(np.diff(bounds))].astype(np.int64)
                 parts = np.concatenate([m[bounds[i]:bounds[i + 1]] - m[bounds[i]] for i in range(len(ks))])
-                ev = _events.segment(parts, offsets=offs, fps=fps, w_zero=w_zero, min_pause=min_pause,
-                                     end_quiet=end_quiet, source=source)
+                ev = _events.segment(parts, definition, offsets=offs, source=source)
                 extra = []
                 for i, g in ev.groupby("flow_id", sort=True):
                     if g["censored"].iloc[-1]:
@@ -287,17 +291,20 @@ def split_recordings(mass: pd.DataFrame, fps: float, *, starts: dict | None = No
     return _assemble(pieces, fps)
 
 
-def mass_to_events(mass: pd.DataFrame, *, fps: float = 130.0, w_zero: float = _events.DEFAULT_W_ZERO,
-                   min_pause: float = _events.DEFAULT_MIN_PAUSE, end_quiet: float = _events.DEFAULT_END_QUIET,
-                   outlet_width: float | None = None, source: str = "mass") -> pd.DataFrame:
+def mass_to_events(mass: pd.DataFrame, *, segmentation=None, fps: float | None = None, w_zero: float | None = None,
+                   min_pause: float | None = None, end_quiet: float | None = None,
+                   min_flow_mass: float | None = None, outlet_width: float | None = None,
+                   source: str = "mass") -> pd.DataFrame:
     """Event table of mass series, by :func:`hopperflow.events.segment` (same definitions as simulations).
 
     Parameters
     ----------
     mass : pandas.DataFrame
         ``flow_id, frame, t, mass``, each flow starting at its start (t = 0, M = 0).
-    fps, w_zero, min_pause, end_quiet : float
-        Segmentation settings (1/s, m_L/s, s, s); see :func:`hopperflow.events.segment`.
+    segmentation : Segmentation, optional
+        The event definition (default ``Segmentation()``).
+    fps, w_zero, min_pause, end_quiet, min_flow_mass : float, optional
+        Single fields of the segmentation (1/s, m_L/s, s, s, m_L); see :func:`hopperflow.events.segment`.
     outlet_width : float, optional
         D / d_L, stored as column ``outlet_width`` (for statistics per outlet size).
 
@@ -314,6 +321,8 @@ def mass_to_events(mass: pd.DataFrame, *, fps: float = 130.0, w_zero: float = _e
     >>> mass_to_events(ms)[["kind", "duration"]].round(2).values.tolist()
     [['flow', 1.02]]
     """
+    definition = _events.resolve_segmentation(segmentation, fps=fps, w_zero=w_zero, min_pause=min_pause,
+                                              end_quiet=end_quiet, min_flow_mass=min_flow_mass)
     fid = mass["flow_id"].to_numpy()
     fr = mass["frame"].to_numpy()
     same = fid[1:] == fid[:-1]
@@ -322,12 +331,10 @@ def mass_to_events(mass: pd.DataFrame, *, fps: float = 130.0, w_zero: float = _e
         # already grouped by flow with consecutive frames: hand the arrays over without a sort
         starts = np.flatnonzero(np.r_[True, ~same])
         offsets = np.r_[starts, len(fid)].astype(np.int64)
-        ev = _events.segment(np.ascontiguousarray(mass["mass"].to_numpy(float)), offsets=offsets,
-                             flow_id=fid[starts], fps=fps, w_zero=w_zero, min_pause=min_pause,
-                             end_quiet=end_quiet, source=source)
+        ev = _events.segment(np.ascontiguousarray(mass["mass"].to_numpy(float)), definition, offsets=offsets,
+                             flow_id=fid[starts], source=source)
     else:
-        ev = _events.segment(mass[["flow_id", "frame", "mass"]], fps=fps, w_zero=w_zero, min_pause=min_pause,
-                             end_quiet=end_quiet, source=source)
+        ev = _events.segment(mass[["flow_id", "frame", "mass"]], definition, source=source)
     if outlet_width is not None:
         ev["outlet_width"] = float(outlet_width)
     return ev
@@ -340,8 +347,9 @@ def _check_meta(meta):
 
 def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, columns: dict | None = None,
                    key: str | None = None, chunk_rows: int | None = None, by: str = "flow",
-                   w_zero: float = _events.DEFAULT_W_ZERO, min_pause: float = _events.DEFAULT_MIN_PAUSE,
-                   end_quiet: float = _events.DEFAULT_END_QUIET, start_tol: float = DEFAULT_START_TOL,
+                   segmentation=None, w_zero: float | None = None, min_pause: float | None = None,
+                   end_quiet: float | None = None, min_flow_mass: float | None = None,
+                   start_tol: float = DEFAULT_START_TOL,
                    link_distance: float | None = None, link_max_gap: int = 10, max_missing_frames: int = 5,
                    keep_mass: bool = True, on_error: str = "skip", progress: bool = False,
                    split: bool | None = None) -> Analysis:
@@ -363,8 +371,11 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
     by : {'flow', 'frame'}
         How chunks are cut (see :func:`hopperflow.io.tracks.iter_tracks`); ``'frame'`` keeps one
         running account per flow across chunks.
-    w_zero, min_pause, end_quiet : float
-        Segmentation settings, m_L/s, s, s (see :func:`hopperflow.events.segment`).
+    segmentation : Segmentation, optional
+        The event definition (default ``Segmentation()`` at the frame rate of ``meta``; a
+        segmentation with another frame rate is an error).
+    w_zero, min_pause, end_quiet, min_flow_mass : float, optional
+        Single fields of the segmentation, m_L/s, s, s, m_L (see :func:`hopperflow.events.segment`).
     start_tol : float
         Start detection tolerance, m_L (see :func:`first_motion`).
     link_distance, link_max_gap, max_missing_frames
@@ -393,6 +404,14 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
     (['flow', 'pause', 'flow'], 0)
     """
     _check_meta(meta)
+    if segmentation is None:
+        segmentation = _events.Segmentation(fps=meta.fps)
+    definition = _events.resolve_segmentation(segmentation, w_zero=w_zero, min_pause=min_pause,
+                                              end_quiet=end_quiet, min_flow_mass=min_flow_mass)
+    if definition.fps != float(meta.fps):
+        raise ParameterError(f"the segmentation's fps ({definition.fps:g} 1/s) is not the recording's "
+                             f"({float(meta.fps):g} 1/s)")
+    w_zero, end_quiet = definition.w_zero, definition.end_quiet
     source = str(tracks) if not isinstance(tracks, pd.DataFrame) else "tracks"
     report = PipelineReport(source=source)
     kw = dict(link_distance=link_distance, link_max_gap=link_max_gap)
@@ -435,8 +454,8 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
     if split is None:
         split = not has_flow_id
     if split:
-        mass = split_recordings(mass, meta.fps, starts=starts, w_zero=w_zero, min_pause=min_pause,
-                                end_quiet=end_quiet, tol=start_tol, report=report, source=source)
+        mass = split_recordings(mass, starts=starts, segmentation=definition, tol=start_tol, report=report,
+                                source=source)
         report.flows_analysed = sorted(set(mass["flow_id"].tolist())) if len(mass) else []
     else:
         mass = trim_to_starts(mass, meta.fps, starts=starts, w_zero=w_zero, tol=start_tol, report=report,
@@ -444,13 +463,12 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
     if len(mass) == 0:
         reasons = "; ".join(list(report.skipped.values())[:3])
         raise _no_flow_error(source, reasons)
-    ev = mass_to_events(mass, fps=meta.fps, w_zero=w_zero, min_pause=min_pause, end_quiet=end_quiet,
-                        outlet_width=round(meta.outlet_width_dl, 4), source=source)
+    ev = mass_to_events(mass, segmentation=definition, outlet_width=round(meta.outlet_width_dl, 4), source=source)
     if not split:
         _warn_motion_after_clog(mass, ev, meta.fps, w_zero=w_zero, end_quiet=end_quiet, tol=start_tol,
                                 report=report, source=source)
-    settings = {"w_zero": w_zero, "min_pause": min_pause, "end_quiet": end_quiet, "start_tol": start_tol,
-                "fps": meta.fps, "outlet_width_dl": meta.outlet_width_dl}
+    settings = {**definition.settings(), "start_tol": start_tol, "outlet_width_dl": meta.outlet_width_dl,
+                "event_definition": definition.as_dict()}
     return Analysis(events=ev, mass=mass if keep_mass else None, report=report, meta=meta, settings=settings)
 
 
