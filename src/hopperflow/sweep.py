@@ -7,11 +7,20 @@ A grid file (TOML)::
     flows = 2000               # flows simulated per grid point
     seed = 1
     law_a = 0.89               # delta_tilde^-1 = law_a (D/d_L)^2, used when outlet_width is swept
+    precision = 0.01           # relative standard error of each point's prediction (the lines)
+
+    [segmentation]             # the event definition (optional; default the laboratory's)
+    min_pause = 0.1            # also fps, w_zero, min_flow_mass, end_quiet (see hopperflow.Segmentation)
 
     [grid]                     # every combination of these is one grid point
     outlet_width = [3.0, 3.5, 3.86]   # D / d_L: sets delta_tilde through the law above
     eps = [600.0, 900.0]              # additive noise (external vibration), (m_L/s)^2/s
     r0 = [...]                        # switching rates, 1/s; also r1, r10, x0, tau0, delta_tilde
+
+Every point is simulated with ``flows`` flows and segmented with the grid's segmentation (the
+points), and predicted with :func:`hopperflow.model.predict.predict` for the same segmentation
+(a larger ensemble, to ``precision``: the lines); the first-passage statistics of threshold
+events are kept as ``fp_*`` columns for reference, a different event definition.
 
 Each point's result is written atomically to ``DIR/points/<key>.json``; a sweep started again on
 the same folder computes only the missing points.  A point's random stream is derived from the
@@ -26,7 +35,7 @@ import itertools
 import json
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +46,7 @@ from .errors import DataFileError, HopperflowError, ParameterError
 from .io._atomic import atomic_path
 from .model.params import LangevinParams
 from .model.presets import load_params
+from .segmentation import Segmentation
 
 __all__ = ["SweepGrid", "read_grid", "run_sweep", "run_point", "SWEEP_AXES"]
 
@@ -44,7 +54,7 @@ log = logging.getLogger(__name__)
 
 #: Parameters a grid can sweep.
 SWEEP_AXES = ("outlet_width", "eps", "r0", "r1", "r10", "x0", "tau0", "delta_tilde")
-_BASE_KEYS = {"preset", "params", "flows", "seed", "law_a", "t_max"}
+_BASE_KEYS = {"preset", "params", "flows", "seed", "law_a", "t_max", "precision"}
 
 
 @dataclass(frozen=True)
@@ -65,6 +75,10 @@ class SweepGrid:
         Coefficient a of delta_tilde^-1 = a (D/d_L)^2.
     t_max : float
         Time limit per flow, s.
+    segmentation : Segmentation
+        The event definition of the points and of the predictions.
+    precision : float
+        Relative standard error of each point's prediction.
     """
 
     base: LangevinParams
@@ -73,6 +87,8 @@ class SweepGrid:
     seed: int
     law_a: float = 0.89
     t_max: float = 600.0
+    segmentation: Segmentation = field(default_factory=Segmentation)
+    precision: float = 0.01
 
     def points(self) -> list[dict]:
         """Every grid point as ``{axis: value}``, in the grid's order."""
@@ -101,6 +117,8 @@ class SweepGrid:
             "seed": self.seed,
             "law_a": self.law_a,
             "t_max": self.t_max,
+            "segmentation": self.segmentation.as_dict(),
+            "precision": self.precision,
         }
 
 
@@ -116,9 +134,13 @@ def read_grid(path) -> SweepGrid:
 
     path = Path(path)
     data = load_toml(path)
-    unknown = sorted(set(data) - {"base", "grid"})
+    unknown = sorted(set(data) - {"base", "grid", "segmentation"})
     if unknown:
-        raise ParameterError(f"{path}: unknown table(s) {', '.join(unknown)} (allowed: base, grid)")
+        raise ParameterError(f"{path}: unknown table(s) {', '.join(unknown)} (allowed: base, grid, segmentation)")
+    seg_table = data.get("segmentation", {})
+    if not isinstance(seg_table, dict):
+        raise ParameterError(f"{path}: [segmentation] must be a table")
+    segmentation = Segmentation.from_dict({k: v for k, v in seg_table.items()}, source=f"{path}: [segmentation]")
     base = data.get("base", {})
     grid = data.get("grid", {})
     unknown = sorted(set(base) - _BASE_KEYS)
@@ -158,6 +180,8 @@ def read_grid(path) -> SweepGrid:
         seed=count("base.seed", base.get("seed", 0), minimum=0),
         law_a=real("base.law_a", base.get("law_a", 0.89), positive=True),
         t_max=real("base.t_max", base.get("t_max", 600.0), positive=True),
+        segmentation=segmentation,
+        precision=real("base.precision", base.get("precision", 0.01), positive=True),
     )
     for point in sg.points():  # every point must be a valid model before any work starts
         try:
@@ -176,15 +200,19 @@ def run_point(grid: SweepGrid, point: dict) -> dict:
     """Simulate and analyse one grid point; returns one tidy row (a dict).
 
     The row holds the swept values, the simulated statistics (p, tau_f, tau_p, m_f, mean_clog_time
-    with standard errors, from :meth:`hopperflow.FourStateModel.fit` of the simulated events) and
-    the first-passage predictions of the same quantities (``fp_*``).
+    with standard errors, from :meth:`hopperflow.FourStateModel.fit` of the simulated events), the
+    prediction for the same segmentation (``pred_*`` with ``pred_*_se``, from
+    :func:`hopperflow.model.predict.predict`) and the first-passage statistics of threshold events
+    (``fp_*``, another event definition, for reference).
     """
     from .model.first_passage import first_passage
     from .model.fourstate import FourStateModel
     from .model.langevin import simulate
+    from .model.predict import predict
 
     params = grid.params_at(point)
-    res = simulate(params, grid.flows, seed=_point_seed(grid.seed, point), t_max=grid.t_max, n_threads=1)
+    seed = _point_seed(grid.seed, point)
+    res = simulate(params, grid.flows, seed=seed, t_max=grid.t_max, n_threads=1, segmentation=grid.segmentation)
     row = {**{k: float(v) for k, v in point.items()}, "key": point_key(point), "flows": grid.flows,
            "n_censored": int(res.n_censored), "delta_tilde": params.delta_tilde}
     try:
@@ -195,6 +223,16 @@ def run_point(grid: SweepGrid, point: dict) -> dict:
             row[f"{name}_se"] = float(summ.loc[name, "stderr"])
     except HopperflowError as exc:
         row["error"] = str(exc)
+    try:
+        # another seed than the points', so lines and points are independent estimates
+        pr = predict(params, grid.segmentation, seed=int(seed.generate_state(1)[0]) + 1, rel_precision=grid.precision,
+                     min_flows=min(5000, 4 * grid.flows), t_max=grid.t_max, backflow=False, n_threads=1)
+        for name in ("p", "tau_f", "tau_p", "m_f", "mean_clog_time"):
+            row[f"pred_{name}"] = float(pr.values[name])
+            row[f"pred_{name}_se"] = float(pr.stderr[name])
+        row["pred_flows"] = pr.n_flows
+    except HopperflowError as exc:
+        row["pred_error"] = str(exc)
     try:
         fp = first_passage(params)
         for name in ("p", "tau_f", "tau_p", "m_f", "mean_clog_time"):
@@ -315,7 +353,7 @@ def _run_dask(grid, todo, points_dir, scheduler, n_workers, progress):
 
 def sweep_figure(table: pd.DataFrame, axis: str):
     """<T>, p, tau_F, tau_P against one swept parameter, simulation (points with error bars) and
-    first-passage prediction (lines).
+    the prediction for the same segmentation (lines).
 
     Parameters
     ----------
@@ -347,8 +385,8 @@ def sweep_figure(table: pd.DataFrame, axis: str):
                 err = sub.get(f"{name}_se")
                 err = None if err is None else pd.to_numeric(err, errors="coerce").astype(float).fillna(0.0)
                 line = ax.errorbar(sub[axis], yv, yerr=err, fmt="o", ms=4, capsize=2, label=label)
-                if f"fp_{name}" in sub:
-                    ax.plot(sub[axis], pd.to_numeric(sub[f"fp_{name}"], errors="coerce").astype(float), "-",
+                if f"pred_{name}" in sub:
+                    ax.plot(sub[axis], pd.to_numeric(sub[f"pred_{name}"], errors="coerce").astype(float), "-",
                             color=line[0].get_color(), lw=1)
     for ax, name in zip(axes.flat, labels):
         ax.set_ylabel(labels[name])
@@ -358,6 +396,6 @@ def sweep_figure(table: pd.DataFrame, axis: str):
         axes[0, 0].set_yscale("log")
     if others:
         axes[0, 1].legend(fontsize=7)
-    fig.suptitle("Sweep: simulation (points) and first-passage prediction (lines)", fontsize=10)
+    fig.suptitle("Sweep: simulation (points) and prediction for the same segmentation (lines)", fontsize=10)
     fig.tight_layout()
     return fig

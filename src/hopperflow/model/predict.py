@@ -216,7 +216,7 @@ class Prediction:
         return out
 
 
-def _series_backflow(params, n, seed, segmentation, t_max):
+def _series_backflow(params, n, seed, segmentation, t_max, n_threads=None):
     """W of the frames before the clog of ``n`` simulated flows (a small series run)."""
     from ..events import flow_rate
     from ..io.series import open_series
@@ -224,7 +224,8 @@ def _series_backflow(params, n, seed, segmentation, t_max):
 
     with tempfile.TemporaryDirectory(prefix="hopperflow-predict-") as tmp:
         path = Path(tmp) / "series.h5"
-        res = simulate(params, n, seed=seed, segmentation=segmentation, t_max=t_max, series_path=path)
+        res = simulate(params, n, seed=seed, segmentation=segmentation, t_max=t_max, series_path=path,
+                       n_threads=n_threads)
         ev = res.events
         end = (ev["start"] + ev["duration"]).groupby(ev["flow_id"]).max()
         ws = []
@@ -238,7 +239,7 @@ def _series_backflow(params, n, seed, segmentation, t_max):
 
 def predict(params: LangevinParams, events=None, *, seed: int = 0, rel_precision: float = 0.006,
             min_flows: int = 20_000, max_flows: int = 400_000, t_max: float = 600.0,
-            backflow: bool = True, backflow_flows: int = 2_000) -> Prediction:
+            backflow: bool = True, backflow_flows: int = 2_000, n_threads: int | None = None) -> Prediction:
     """The event statistics a laboratory will measure for ``params`` under a segmentation.
 
     Parameters
@@ -262,6 +263,8 @@ def predict(params: LangevinParams, events=None, *, seed: int = 0, rel_precision
         Also estimate the back-flow statistics (a series run of ``backflow_flows`` flows).
     backflow_flows : int
         Flows of the back-flow series run.
+    n_threads : int, optional
+        numba threads of the simulation (does not change the result).
 
     Returns
     -------
@@ -298,7 +301,8 @@ def predict(params: LangevinParams, events=None, *, seed: int = 0, rel_precision
     watched = ("p", "tau_f", "tau_p", "m_f", "mean_clog_time", "mean_mass")
     while True:
         # rounds are consecutive flow ids of one ensemble: the result does not depend on the rounds
-        res = simulate(params, need, seed=seed, segmentation=definition, t_max=t_max, first_flow=n)
+        res = simulate(params, need, seed=seed, segmentation=definition, t_max=t_max, first_flow=n,
+                       n_threads=n_threads)
         parts.append(res.events)
         n += need
         ev = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
@@ -312,7 +316,7 @@ def predict(params: LangevinParams, events=None, *, seed: int = 0, rel_precision
         need = max(1, min(max_flows, want) - n)
     bf = {}
     if backflow:
-        w = _series_backflow(params, min(backflow_flows, n), seed, definition, t_max)
+        w = _series_backflow(params, min(backflow_flows, n), seed, definition, t_max, n_threads)
         bf = backflow_statistics(ev, w)
     values = {k: st[k] for k in STATISTICS}
     stderr = {k: st[f"{k}_se"] for k in STATISTICS}
