@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from ._validate import count
-from .errors import HopperflowError
+from .errors import HopperflowError, ParameterError
 
 __all__ = ["PAPER_VALUES", "OUTLETS", "ReproduceResult", "reproduce"]
 
@@ -101,8 +101,10 @@ def _mass_table(flow_ids, offsets, mass, fps):
                          "t": frame / fps, "mass": np.asarray(mass, float)})
 
 
-def pipeline_on_series(series_path, *, progress: bool = False, flows_per_chunk: int = 2048):
+def pipeline_on_series(series_path, *, segmentation=None, progress: bool = False, flows_per_chunk: int = 2048):
     """Run the experiment pipeline on a simulated series file, chunk by chunk.
+
+    ``segmentation`` is the event definition (default ``Segmentation()`` at the file's frame rate).
 
     Returns
     -------
@@ -123,7 +125,7 @@ def pipeline_on_series(series_path, *, progress: bool = False, flows_per_chunk: 
         bar = _bar(progress, total=sf.n_flows, desc="pipeline", unit="flow")
         for ids, off, m, x, _y in sf.iter_chunks(flows_per_chunk):
             mass = _mass_table(ids, off, m, sf.fps)
-            ev = mass_to_events(mass, fps=sf.fps)
+            ev = mass_to_events(mass, segmentation=segmentation, fps=None if segmentation else sf.fps)
             parts.append(ev)
             w_samples.append(flow_rate_samples(mass, sf.fps, events=ev))
             # frames from the start to the clog (the end of the last segment), as for W
@@ -152,7 +154,7 @@ def _ci_normal(est, se, z=1.959963984540054):
 
 
 def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool = False,
-              progress: bool = True, outlet_flows: int | None = None) -> ReproduceResult:
+              progress: bool = True, outlet_flows: int | None = None, segmentation=None) -> ReproduceResult:
     """Reproduce the paper's numbers and figures; write results.json, report.html and figures/.
 
     Parameters
@@ -170,6 +172,9 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
         Progress bars.
     outlet_flows : int, optional
         Flows per other outlet (default 4,000, or 500 with ``quick``).
+    segmentation : Segmentation, optional
+        The event definition of every statistic (default ``Segmentation()``, the laboratory's);
+        recorded in results.json.
 
     Returns
     -------
@@ -185,6 +190,12 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     from .pipeline.stats import flow_statistics
     from .report import ReportFigure, write_figures, write_report, write_results_json
 
+    from .model.predict import backflow_statistics, event_statistics, predict
+    from .segmentation import Segmentation
+
+    segmentation = Segmentation() if segmentation is None else segmentation
+    if not isinstance(segmentation, Segmentation):
+        raise ParameterError(f"parameter 'segmentation' must be a Segmentation, got {type(segmentation).__name__}")
     flows = count("flows", flows, minimum=50)
     seed = count("seed", seed, minimum=0)
     if quick:
@@ -206,10 +217,10 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     # 1-2: the main outlet through the experiment pipeline ---------------------------------------
     t0 = time.perf_counter()
     main_series = work / "series_D3.86.h5"
-    sim = simulate(params, flows, seed=seeds[0], series_path=main_series, progress=progress)
+    sim = simulate(params, flows, seed=seeds[0], series_path=main_series, progress=progress, segmentation=segmentation)
     timings["simulate"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    events, w_main, x_main = pipeline_on_series(main_series, progress=progress)
+    events, w_main, x_main = pipeline_on_series(main_series, segmentation=segmentation, progress=progress)
     stats = flow_statistics(events, by=None)
     stats = stats[0] if isinstance(stats, list) else stats
     timings["pipeline"] = time.perf_counter() - t0
@@ -229,6 +240,27 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
                                  "this_run": float(stats.share_one_pause["value"]),
                                  "ci": [float(v) for v in stats.share_one_pause["ci"]]}
 
+    # the model's prediction for the same segmentation (an independent ensemble) against the
+    # pipeline's measurement, and how far pauses drift below zero flow
+    t0 = time.perf_counter()
+    pred = predict(params, segmentation, seed=seed + 1, rel_precision=0.01 if quick else 0.006, backflow=False)
+    measured = event_statistics(events)
+    checks = {}
+    for key in ("p", "tau_f", "tau_p", "m_f", "mean_clog_time", "mean_mass", "frac_paused", "frac_one_pause"):
+        se = math.hypot(pred.stderr[key], measured[f"{key}_se"])
+        checks[key] = {"predicted": pred.values[key], "predicted_se": pred.stderr[key], "measured": measured[key],
+                       "measured_se": measured[f"{key}_se"], "z": (measured[key] - pred.values[key]) / se}
+    off = [k for k, c in checks.items() if abs(c["z"]) > 4]
+    if off:
+        notes.append("the pipeline's statistics differ from the prediction for the same segmentation in "
+                     + ", ".join(f"{k} (z = {checks[k]['z']:+.1f})" for k in off))
+    backflow = backflow_statistics(events, w_main)
+    notes.append(f"back-flow: median pause mass {backflow['pause_mass_median']:.2f} m_L, 1st percentile "
+                 f"{backflow['pause_mass_p01']:.1f} m_L, {backflow['frac_frames_backflow']:.1%} of the frames before "
+                 f"the clog have W < {backflow['w_below']:g} m_L/s (the paper: negative flow is 'always small'; "
+                 "see docs/calibration.md)")
+    timings["predict"] = time.perf_counter() - t0
+
     # 3: outlet sizes, flow-rate histograms, Fokker-Planck fit, outlet law ------------------------
     # The Fokker-Planck fit models the model's flow rate x: it is fitted to histograms of x over all
     # frames until the clog, by the occupation density (what such a histogram measures).  The
@@ -243,8 +275,9 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
             w, x = w_main, x_main
         else:
             path = work / f"series_D{D:g}.h5"
-            simulate(params_at_outlet(params, D, a=law_a), n_other, seed=seeds[k + 1], series_path=path)
-            _, w, x = pipeline_on_series(path)
+            simulate(params_at_outlet(params, D, a=law_a), n_other, seed=seeds[k + 1], series_path=path,
+                     segmentation=segmentation)
+            _, w, x = pipeline_on_series(path, segmentation=segmentation)
         hists_x.append(_histogram(x, bins))
         hists_w.append(_histogram(w, bins))
         bar.update()
@@ -311,12 +344,14 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     figures.extend(arch_figs)
     write_figures(figures, out / "figures")
     settings = {"flows (D = 3.86 d_L)": flows, "flows per other outlet": n_other, "outlets (D/d_L)": list(OUTLETS),
-                "fps": 130.0, "quick": quick, "preset": PRESET, "dt (s)": sim.settings.get("dt"),
+                "event definition": segmentation.name, "quick": quick, "preset": PRESET, "dt (s)": sim.settings.get("dt"),
                 "censored flows": int(sim.n_censored), **{f"time {k} (s)": round(v, 1) for k, v in timings.items()}}
     if arch_summary:
         settings.update(arch_summary)
-    record = {**results, "_meta": {"seed": seed, "flows": flows, "quick": quick, "preset": PRESET,
-                                   "params": params.to_dict(), "timings_s": timings}}
+    record = {**results, "prediction_check": checks, "backflow": backflow,
+              "event_definition": {**segmentation.as_dict(), "name": segmentation.name},
+              "_meta": {"seed": seed, "flows": flows, "quick": quick, "preset": PRESET,
+                        "params": params.to_dict(), "timings_s": timings}}
     write_results_json(record, out / "results.json")
     write_report(out / "report.html", title="hopperflow: reproduction of Hathcock et al.", results=results,
                  figures=figures, params={k: v for k, v in params.to_dict().items() if k != "psi"} | {

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import click
 
+from ._events import segmentation_options
+
 
 @click.command("reproduce")
 @click.option("--out", "out", default="results", show_default=True, type=click.Path(file_okay=False),
@@ -11,11 +13,12 @@ import click
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of the whole run.")
 @click.option("--quick", is_flag=True, help="A reduced run (3,000 flows) that finishes in under a minute.")
 @click.option("--no-progress", is_flag=True, help="No progress bars.")
-def reproduce(out, flows, seed, quick, no_progress):
+@segmentation_options
+def reproduce(out, flows, seed, quick, no_progress, segmentation, segmentation_given):
     """Reproduce the paper's numbers and figures (preset paper-D3.86 and four more outlet sizes)."""
     from ..reproduce import reproduce as run
 
-    res = run(out, flows=flows, seed=seed, quick=quick, progress=not no_progress)
+    res = run(out, flows=flows, seed=seed, quick=quick, progress=not no_progress, segmentation=segmentation)
     width = max(len(k) for k in res.results)
     click.echo(f"{'quantity':<{width}}  {'paper':>9}  {'this run':>9}  95% interval")
     for key, rec in res.results.items():
