@@ -41,4 +41,41 @@ def run_cmd(config_path, outlet_width, n_grains, n_flows, seed, out, quiet) -> N
     echo_table(rows)
 
 
+
+@dem.command("render")
+@click.argument("run_dir", type=click.Path(file_okay=False))
+@click.option("--out", "out", type=click.Path(), required=True,
+              help="VIDEO: a .tif/.tiff stack, or a new folder of PNG frames (with a sidecar VIDEO.json).")
+@click.option("--pixel-scale", type=float, default=0.2, show_default=True, help="mm per pixel.")
+@click.option("--fps", type=float, default=None, help="Output frame rate (default the run's).")
+@click.option("--preset", type=click.Choice(["clean", "mild", "hard"]), default="mild", show_default=True,
+              help="Image model preset; the options below override it.")
+@click.option("--noise", type=float, default=None, help="Read noise, standard deviation (fraction of full scale).")
+@click.option("--full-well", type=float, default=None, help="Photo-electrons at full scale (shot noise; 0: none).")
+@click.option("--exposure", type=float, default=None, help="Exposure, fraction of the frame interval (motion blur; 0: none).")
+@click.option("--blur", type=float, default=None, help="Optical blur, Gaussian sigma (pixels).")
+@click.option("--frames", "frames", default=None, metavar="A:B", help="Output frames A..B-1 (flows one after another).")
+@click.option("--roi", type=float, nargs=4, default=None, metavar="XMIN YMIN XMAX YMAX",
+              help="Field of view in the run's coordinates (mm); default the run's tracked window.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Noise seed.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def render_cmd(run_dir, out, pixel_scale, fps, preset, noise, full_well, exposure, blur, frames, roi, seed, quiet) -> None:
+    """Draw RUN_DIR's grains as the laboratory's camera sees them (the virtual camera; needs hopperflow[video])."""
+    from ..video.render import ImageModel, render_run
+    from .track import _frames, _need_video
+
+    _need_video()
+    model = ImageModel.preset(preset).replace(read_noise=noise, full_well=full_well, exposure=exposure, psf_sigma=blur)
+    res = render_run(run_dir, out, pixel_scale=pixel_scale, fps=fps, model=model, frames=_frames(frames), roi=roi,
+                     seed=seed, progress=not quiet)
+    oc = res.info.get("outlet_center_mm")
+    rows = [("video", str(res.path), ""), ("camera", str(res.sidecar), ""), ("frames", res.n_frames, ""),
+            ("image", f"{res.camera.width}x{res.camera.height}", "px"), ("pixel scale", res.camera.pixel_scale, "mm/px"),
+            ("fps", res.info["fps"], "1/s")]
+    if oc:
+        rows.append(("outlet centre (image)", f"{oc[0]:.3f} {oc[1]:.3f}", "mm"))
+        rows.append(("outlet width", res.info.get("outlet_width_mm"), "mm"))
+    echo_table(rows)
+
+
 COMMANDS = [dem]

@@ -1,0 +1,162 @@
+"""Locating disks in one frame: threshold, distance transform, watershed (scikit-image, scipy.ndimage).
+
+Lit disks on a dark background: the smoothed frame is thresholded (Otsu), the distance transform
+of the foreground peaks at each disk's centre at about its radius even where disks touch, its
+local maxima seed a watershed that splits touching disks along their necks, and each region gives
+a centre (its centroid), two size measures (the distance transform's maximum and the region's area)
+and a brightness.  Regions that touch the border of the region of interest are flagged (their
+disk may be cut off).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from .._validate import real
+from ..errors import ParameterError
+
+__all__ = ["LocateSettings", "locate_frame", "FEATURE_COLUMNS"]
+
+FEATURE_COLUMNS = ["frame", "x", "y", "size", "dt_radius", "area", "brightness", "edge"]
+
+
+@dataclass(frozen=True)
+class LocateSettings:
+    """How disks are found.
+
+    Parameters
+    ----------
+    min_radius_px : float
+        Radius of the smallest grain class, pixels (from its diameter and the pixel scale).
+    max_radius_px : float
+        Radius of the largest grain class, pixels.
+    smoothing : float
+        Gaussian smoothing before thresholding, pixels.
+    threshold : float, optional
+        Foreground threshold in grey levels of the frame; default Otsu's per frame.
+    min_separation : float
+        Least distance between two disk centres, as a fraction of the smallest radius (local
+        maxima of the distance transform closer than this are one disk).
+    min_peak : float
+        Least distance-transform maximum of a disk, as a fraction of the smallest radius
+        (smaller foreground specks are noise or a cut-off edge).
+
+    Examples
+    --------
+    >>> s = LocateSettings(min_radius_px=15.0, max_radius_px=21.5)
+    >>> s.min_distance_px
+    9
+    """
+
+    min_radius_px: float
+    max_radius_px: float
+    smoothing: float = 1.0
+    threshold: float | None = None
+    min_separation: float = 0.6
+    min_peak: float = 0.4
+
+    def __post_init__(self) -> None:
+        real("min_radius_px", self.min_radius_px, positive=True)
+        real("max_radius_px", self.max_radius_px, positive=True)
+        if self.max_radius_px < self.min_radius_px:
+            raise ParameterError("parameter 'max_radius_px' must be >= 'min_radius_px'")
+        if self.min_radius_px < 2.0:
+            raise ParameterError(f"grains of radius {self.min_radius_px:.2f} pixels are too small to locate (at least 2 "
+                                 "pixels: a smaller pixel scale, or check the diameters)")
+        real("smoothing", self.smoothing)
+        real("min_separation", self.min_separation, positive=True)
+        real("min_peak", self.min_peak, positive=True)
+
+    @property
+    def min_distance_px(self) -> int:
+        return max(1, int(self.min_separation * self.min_radius_px))
+
+
+def locate_frame(img: np.ndarray, settings: LocateSettings, *, frame: int = 0, offset=(0, 0)) -> pd.DataFrame:
+    """Find the disks in one frame (or a region of interest of it).
+
+    Parameters
+    ----------
+    img : 2-D array
+        Grey levels, brighter disks on a darker background.
+    settings : LocateSettings
+    frame : int
+        Frame number written into the ``frame`` column.
+    offset : (int, int)
+        (row, column) of ``img[0, 0]`` in the whole frame: added to the positions.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``frame, x, y, size, dt_radius, area, brightness, edge``: ``x, y`` the centre in pixels of
+        the whole frame (column, row; pixel centres at integers), ``size`` the apparent diameter in
+        pixels (twice the distance transform's maximum, plus one pixel), ``dt_radius`` that maximum,
+        ``area`` the region's area (pixels), ``brightness`` its mean grey level, ``edge`` whether it
+        touches the image border.
+
+    Examples
+    --------
+    >>> yy, xx = np.mgrid[0:60, 0:100]
+    >>> img = 20.0 + 200.0 * (((xx - 30) ** 2 + (yy - 30) ** 2 < 15 ** 2) | ((xx - 60) ** 2 + (yy - 30) ** 2 < 15 ** 2))
+    >>> f = locate_frame(img, LocateSettings(min_radius_px=12.0, max_radius_px=18.0))
+    >>> len(f), f["x"].round().tolist(), f["y"].round().tolist()
+    (2, [30.0, 60.0], [30.0, 30.0])
+    """
+    from scipy import ndimage as ndi
+    from skimage.feature import peak_local_max
+    from skimage.filters import threshold_otsu
+    from skimage.segmentation import watershed
+
+    img = np.asarray(img, dtype=np.float32)
+    g = ndi.gaussian_filter(img, settings.smoothing) if settings.smoothing > 0 else img
+    if settings.threshold is not None:
+        thr = float(settings.threshold)
+    else:
+        if float(g.max()) - float(g.min()) < 1e-6:
+            return _empty(frame)
+        thr = float(threshold_otsu(g))
+    mask = g > thr
+    if not mask.any():
+        return _empty(frame)
+    dt = ndi.distance_transform_edt(mask).astype(np.float32)
+    min_peak = settings.min_peak * settings.min_radius_px
+    peaks = peak_local_max(dt, min_distance=settings.min_distance_px, threshold_abs=min_peak, exclude_border=False)
+    if len(peaks) == 0:
+        return _empty(frame)
+    markers = np.zeros(mask.shape, dtype=np.int32)
+    markers[peaks[:, 0], peaks[:, 1]] = np.arange(1, len(peaks) + 1)
+    labels = watershed(-dt, markers, mask=mask)
+    n = len(peaks)
+    lab = labels.ravel()
+    keep = lab > 0
+    lab_k = lab[keep]
+    rr, cc = np.divmod(np.flatnonzero(keep), mask.shape[1])
+    area = np.bincount(lab_k, minlength=n + 1)[1:].astype(np.float64)
+    w = np.maximum(g.ravel()[keep] - thr, 0.0) + 1e-3      # weight by brightness above threshold
+    wsum = np.bincount(lab_k, weights=w, minlength=n + 1)[1:]
+    ys = np.bincount(lab_k, weights=w * rr, minlength=n + 1)[1:] / wsum
+    xs = np.bincount(lab_k, weights=w * cc, minlength=n + 1)[1:] / wsum
+    bright = np.bincount(lab_k, weights=img.ravel()[keep], minlength=n + 1)[1:] / np.maximum(area, 1)
+    dtmax = ndi.maximum(dt, labels, index=np.arange(1, n + 1)).astype(np.float64)
+    border = np.zeros(n + 1, dtype=bool)
+    for edge in (labels[0, :], labels[-1, :], labels[:, 0], labels[:, -1]):
+        border[np.unique(edge)] = True
+    ok = (area > 0) & (dtmax >= min_peak)
+    out = pd.DataFrame({
+        "frame": np.full(n, frame, dtype=np.int64),
+        "x": xs + offset[1],
+        "y": ys + offset[0],
+        "size": 2.0 * dtmax + 1.0,
+        "dt_radius": dtmax,
+        "area": area,
+        "brightness": bright,
+        "edge": border[1:],
+    })[ok]
+    return out.reset_index(drop=True)
+
+
+def _empty(frame: int) -> pd.DataFrame:
+    return pd.DataFrame({c: pd.Series(dtype=("int64" if c == "frame" else "bool" if c == "edge" else "float64"))
+                         for c in FEATURE_COLUMNS})
