@@ -312,7 +312,7 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
 
     # 4: arches -----------------------------------------------------------------------------------
     t0 = time.perf_counter()
-    arch_figs, arch_summary = _arches_stage(notes, progress)
+    arch_figs, arch_summary = _arches_stage(notes, progress, segmentation)
     timings["arches"] = time.perf_counter() - t0
 
     # 5: figures and report -----------------------------------------------------------------------
@@ -368,8 +368,9 @@ def _paused_flow(events: pd.DataFrame) -> int:
     return int(one[0]) if one.size else 0 if ids.size else 0
 
 
-def _arches_stage(notes: list, progress: bool):
-    """Fig. 4 and the classifier from the shipped virtual-hopper snapshots, if present."""
+def _arches_stage(notes: list, progress: bool, segmentation=None):
+    """Fig. 4 and the classifier from the shipped virtual-hopper snapshots, if present; the stops are
+    labelled pause or clog by ``segmentation`` applied to the engine's M(t) (:func:`label_stops`)."""
     try:
         from .dem.sample import load_dem_sample
 
@@ -383,9 +384,17 @@ def _arches_stage(notes: list, progress: bool):
     from .plots.fig4 import fig4
     from .report import ReportFigure
 
+    from .dem.labels import label_stops
+
     meta = sample["meta"]
     outlet = Outlet.from_meta(meta)  # rounded corners and wedge angle of the virtual hopper included
-    arches = find_arches(sample["snapshots"], outlet)
+    snaps = label_stops(sample["snapshots"], sample["mass"], segmentation)
+    first = snaps.groupby("event_id").first()
+    changed = int((first["engine_outcome"] != first["outcome"]).sum())
+    dropped = int(sample["snapshots"]["event_id"].nunique() - len(first))
+    notes.append(f"arch analysis: stops labelled by the segmentation of the engine's M(t): {changed} relabelled, "
+                 f"{dropped} merged into a flow or into an earlier stop (of {len(first) + dropped} engine stops)")
+    arches = find_arches(snaps.drop(columns=["engine_outcome"]), outlet)
     ok = arches[(arches["status"] == "ok") & arches["outcome"].isin(["pause", "clog"])]
     summary = {"arch events": int(len(arches)), "arches found": int(len(ok))}
     figs = []
