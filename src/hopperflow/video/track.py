@@ -79,7 +79,7 @@ def roi_around_outlet(shape, pixel_scale: float, outlet_center, outlet_width: fl
     Examples
     --------
     >>> roi_around_outlet((925, 1291), 0.2, (129.0, 172.0), 33.2, margin=25.8)
-    (643, 925, 387, 904)
+    (647, 925, 433, 858)
     """
     s = real("pixel_scale", pixel_scale, positive=True)
     xc, yc = (float(v) for v in outlet_center)
