@@ -264,7 +264,7 @@ def _find(x, y, d, ids, outlet: Outlet, definition: str, ctol: float, otol: floa
                      outlet, definition)
     if (d <= 0).any():
         k = int(np.flatnonzero(d <= 0)[0])
-        raise ParameterError(f"particle {ids[k]}: diameter must be > 0, got {d[k]!r}")
+        raise ParameterError(f"particle {ids[k]}: diameter must be > 0, got {float(d[k])!r}")
     r_all = 0.5 * d
     r_max = float(r_all.max())
     u_all, v_all = outlet.to_outlet_frame(x, y)

@@ -228,6 +228,8 @@ def predict_clog(arches, train_path, model_path, save_model, features, folds, bo
             raise DataFileError(f"{model_path}: no such file") from None
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise DataFileError(f"{model_path}: not a JSON model ({exc})".splitlines()[0]) from None
+        except ParameterError as exc:
+            raise DataFileError(f"{model_path}: {exc}") from None
     elif train_path is not None:
         model = ClogPredictor(features=feats).fit(read_arch_table(train_path))
     if model is not None:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import SchemaError
+from ..errors import DataFileError, SchemaError
 from ._tables import read_table, write_table
 from .._validate import plain
 
@@ -58,13 +58,19 @@ def validate_mass(mass: pd.DataFrame, *, source: str = "mass") -> pd.DataFrame:
             raise SchemaError(f"{source}: row {pos}: column {col!r} must be {what}, got {plain(df[col].iloc[pos])!r}")
         out[col] = v.astype(np.int64) if col in ("flow_id", "frame") else v
     df = pd.DataFrame(out)
-    df = df.sort_values(["flow_id", "frame"], kind="stable").reset_index(drop=True)
+    df = df.sort_values(["flow_id", "frame"], kind="stable")
+    rows = df.index.to_numpy()  # row numbers in the input, for messages
+    df = df.reset_index(drop=True)
     fid, fr = df["flow_id"].to_numpy(), df["frame"].to_numpy()
-    same = np.r_[False, fid[1:] == fid[:-1]]
-    bad = same & (np.r_[0, np.diff(fr)] != 1)
+    same = np.r_[False, fid[1:] == fid[:-1]][: len(fid)]
+    step = np.r_[0, np.diff(fr)][: len(fr)]
+    bad = same & (step != 1)
     if bad.any():
         pos = int(np.flatnonzero(bad)[0])
-        raise SchemaError(f"{source}: row {pos} (flow_id={fid[pos]}): column 'frame': frames of a flow must be "
+        if step[pos] == 0:
+            raise SchemaError(f"{source}: row {rows[pos]} (flow_id={fid[pos]}): columns (flow_id, frame): duplicate "
+                              f"row, frame {fr[pos]} of flow {fid[pos]} appears twice (first in row {rows[pos - 1]})")
+        raise SchemaError(f"{source}: row {rows[pos]} (flow_id={fid[pos]}): column 'frame': frames of a flow must be "
                           f"consecutive ({fr[pos - 1]} is followed by {fr[pos]})")
     return df
 
@@ -78,11 +84,36 @@ def read_mass(path, *, key: str | None = None) -> pd.DataFrame:
     """
     from ._hdf5 import HDF5_SUFFIXES, read_hdf_table
 
-    if Path(path).suffix.lower() in HDF5_SUFFIXES:
+    path = Path(path)
+    if path.suffix.lower() in HDF5_SUFFIXES:
         df = read_hdf_table(path, key, what="mass series")
     else:
+        if path.suffix.lower() == ".csv" and path.is_file():
+            _check_csv_complete(path)
         df = read_table(path, "mass series")
-    return validate_mass(df, source=str(path))
+    out = validate_mass(df, source=str(path))
+    if not len(out):
+        raise DataFileError(f"{path}: the mass series has no rows (only a header)")
+    return out
+
+
+def _check_csv_complete(path: Path) -> None:
+    """A CSV file whose last line lacks fields was cut short (the tracks reader's rule)."""
+    size = path.stat().st_size
+    if size == 0:
+        raise DataFileError(f"{path}: empty file, not a mass series")
+    with open(path, "rb") as fh:
+        header = fh.readline()
+        fh.seek(max(0, size - 65536))
+        tail = fh.read()
+    if tail.endswith(b"\n"):
+        return
+    last = tail.rsplit(b"\n", 1)[-1]
+    if last.count(b",") < header.count(b","):
+        with open(path, "rb") as fh:
+            n = sum(1 for _ in fh) - 2  # data rows before the incomplete one
+        raise DataFileError(f"{path}: row {max(n, 0)}: the file is cut short (its last line is incomplete; "
+                            "truncated copy?)")
 
 
 def write_mass(mass: pd.DataFrame, path) -> Path:

@@ -185,8 +185,8 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
             orig = pos if order is None else int(order[pos])
             orig_first = int(start[pos]) if order is None else int(order[start[pos]])
             raise SchemaError(f"{source}: {_row(df, orig)}: column {col!r} must be the same for every row of an "
-                              f"event (got {df[col].iloc[orig]!r}, the event's first row has "
-                              f"{df[col].iloc[orig_first]!r})")
+                              f"event (got {plain(df[col].iloc[orig])!r}, the event's first row has "
+                              f"{plain(df[col].iloc[orig_first])!r})")
     out = {c: pick(cols[c]) for c in SNAPSHOT_COLUMNS}
     out["outcome"] = pd.Categorical.from_codes(outcome, categories=list(OUTCOMES))
     out["pause_duration"] = pdur
@@ -243,9 +243,14 @@ def read_snapshots(path, *, key: str | None = None) -> pd.DataFrame:
             raise DataFileError(f"{path}: unknown snapshot format {path.suffix!r} (use .csv, .parquet or .h5)")
     except (DataFileError, SchemaError):
         raise
+    except pd.errors.EmptyDataError:
+        raise DataFileError(f"{path}: empty file, not a snapshot table") from None
     except Exception as exc:  # the readers raise many types for a file that is not a table
         raise DataFileError(f"{path}: not a readable snapshot table ({type(exc).__name__}: {exc})".splitlines()[0]) from None
-    return validate_snapshots(df, source=str(path))
+    out = validate_snapshots(df, source=str(path))
+    if not len(out):
+        raise DataFileError(f"{path}: the snapshot table has no rows (only a header)")
+    return out
 
 
 def write_snapshots(snapshots: pd.DataFrame, path) -> Path:

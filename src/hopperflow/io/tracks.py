@@ -565,10 +565,10 @@ def validate_tracks(tracks: pd.DataFrame, meta, *, source: str = "tracks", on_er
     anybad = badbits.any()
     if anybad:
         flag((badbits & 1) != 0, lambda p: f"{source}: row {rows[p]}: column 'frame' must be a non-negative integer, "
-             f"got {df['frame'].iloc[p]!r}")
+             f"got {plain(df['frame'].iloc[p])!r}")
         for bit, c in ((2, "x"), (4, "y")):
             flag((badbits & bit) != 0, lambda p, c=c: f"{source}: row {rows[p]}: column {c!r} is NaN or not a number "
-                 f"({df[c].iloc[p]!r})")
+                 f"({plain(df[c].iloc[p])!r})")
     particle = df["particle"].to_numpy()
     if particle.dtype.kind == "f":
         flag(~np.isfinite(particle), lambda p: f"{source}: row {rows[p]}: column 'particle' is NaN")
@@ -577,10 +577,10 @@ def validate_tracks(tracks: pd.DataFrame, meta, *, source: str = "tracks", on_er
     # grain class
     if "size_class" in df.columns:
         cls = _classes_from_names(df["size_class"], meta)
-        flag(cls < 0, lambda p: f"{source}: row {rows[p]}: column 'size_class': {df['size_class'].iloc[p]!r} is not "
+        flag(cls < 0, lambda p: f"{source}: row {rows[p]}: column 'size_class': {plain(df['size_class'].iloc[p])!r} is not "
              f"one of {', '.join(meta.class_names)} or 0..{len(meta.diameters) - 1}")
     elif anybad:
-        flag((badbits & 8) != 0, lambda p: f"{source}: row {rows[p]}: column 'diameter': {df['diameter'].iloc[p]!r} track units "
+        flag((badbits & 8) != 0, lambda p: f"{source}: row {rows[p]}: column 'diameter': {plain(df['diameter'].iloc[p])!r} track units "
              f"= {d[p] * meta.pixel_scale:.4g} mm matches no grain class "
              f"({', '.join(f'{x:g}' for x in meta.diameters)} mm within {meta.diameter_tolerance:.0%}; check --pixel-scale)")
     if problems:

@@ -468,7 +468,8 @@ class MassAccumulator:
         if err[0]:
             pos = int(err[1])
             code = "duplicate" if err[0] == 1 else "order"
-            what = (f"particle {plain(particle[pos])!r} appears twice in frame {int(frame[pos])}" if code == "duplicate"
+            what = (f"duplicate (frame, particle) row: particle {plain(particle[pos])!r} appears twice in frame "
+                    f"{int(frame[pos])}" if code == "duplicate"
                     else f"frame {int(frame[pos])} of particle {plain(particle[pos])!r} comes after a later frame of it")
             raise _TrackOrderError(code, pos, what)
         self.n_rows += n
