@@ -223,6 +223,7 @@ def _from_dict(cls, data, source):
     if not isinstance(data, dict):
         raise ParameterError(f"{source}: an event definition must be a table of values")
     data = dict(data)
+    data.pop("name", None)  # the one-line description written beside the values in JSON outputs
     kind = data.pop("kind", cls.kind)
     if kind != cls.kind:
         raise ParameterError(f"{source}: event definition kind {kind!r} is not {cls.kind!r}")

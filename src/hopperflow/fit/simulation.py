@@ -105,7 +105,8 @@ def refine_by_simulation(params: LangevinParams, targets: dict, *, n_flows: int 
     max_iter : int
         Most quasi-Newton iterations.
     rtol : float
-        Stop when every statistic is within this relative distance of its target.
+        Stop when every statistic is within this relative distance of its target, or within 1.5
+        of its Monte Carlo standard errors where that is larger.
     fd_step : float
         Step in log-parameters of the initial finite-difference Jacobian.
     segment_kw : dict, optional
@@ -148,9 +149,13 @@ def refine_by_simulation(params: LangevinParams, targets: dict, *, n_flows: int 
         du[j] = fd_step
         sj, _ = _stats(_unpack(params, u + du, dtil, rsum), n_flows, seed, segment_kw)
         jac[:, j] = (sj - s) / fd_step
+    def tol(v):
+        # no point in matching the iteration's own ensemble closer than its Monte Carlo error
+        return np.maximum(rtol, [1.5 * v[f"{k}_se"] / v[k] for k in _NAMES])
+
     it = 0
     for it in range(1, max_iter + 1):
-        if np.max(np.abs(np.expm1(s - lt))) < rtol:
+        if np.all(np.abs(np.expm1(s - lt)) < tol(vals)):
             it -= 1
             break
         try:
@@ -173,7 +178,7 @@ def refine_by_simulation(params: LangevinParams, targets: dict, *, n_flows: int 
         history.append({"params": cand.to_dict(), **vals})
         log.info("calibration iteration %d: %s", it, {k: round(vals[k], 4) for k in _NAMES})
     else:
-        if np.max(np.abs(np.expm1(s - lt))) >= rtol:
+        if not np.all(np.abs(np.expm1(s - lt)) < tol(vals)):
             dev = {k: f"{np.expm1(s[i] - lt[i]):+.1%}" for i, k in enumerate(_NAMES)}
             raise ConvergenceError(f"calibration by simulation did not converge in {max_iter} iterations (deviations {dev})")
     final = _unpack(params, u, dtil, rsum)
@@ -344,6 +349,10 @@ def calibrate_segmented(p: float, tau_f: float, tau_p: float, m_f: float, *, del
            "tau_p": real("tau_p", tau_p, positive=True), "m_f": real("m_f", m_f, positive=True)}
     if not tgt["p"] < 1:
         raise ParameterError(f"parameter 'p' must be in (0, 1) to calibrate pauses, got {tgt['p']:g}")
+    if tgt["tau_p"] <= seg.min_pause:
+        raise ParameterError(f"calibration: the model cannot reach tau_p = {tgt['tau_p']:.4g} s under the {seg.name}: "
+                             f"every pause lasts at least min_pause, so the nearest reachable value is just above "
+                             f"tau_p = {seg.min_pause:g} s")
     delta_tilde = real("delta_tilde", delta_tilde, positive=True)
     switching = real("switching", switching, positive=True)
     if start is None:
@@ -355,7 +364,14 @@ def calibrate_segmented(p: float, tau_f: float, tau_p: float, m_f: float, *, del
                                    max_iter=max_iter, rtol=rtol, segment_kw={"segmentation": seg},
                                    history_out=history)
     except ConvergenceError as exc:
-        raise _unreachable(exc, history, tgt, seg) from None
+        best = min(history, key=lambda h: max(abs(h[k] / tgt[k] - 1.0) for k in _NAMES)) if history else None
+        if best is None or max(abs(best[k] / tgt[k] - 1.0) for k in _NAMES) > 0.02:
+            raise _unreachable(exc, history, tgt, seg) from None
+        # the iteration stalled near the targets (a discrete ensemble is not smooth at this scale):
+        # take its best point; the independent validation below says how good it is
+        res = SimulationCalibration(params=LangevinParams.from_dict(best["params"]), targets=tgt, achieved=best,
+                                    max_rel_error=max(abs(best[k] / tgt[k] - 1.0) for k in _NAMES),
+                                    iterations=max_iter, history=history)
     val = predict(res.params, seg, seed=seed + 1_000_003, min_flows=validation_flows, max_flows=validation_flows)
     errs = dict(errors) if errors else {k: 0.01 * tgt[k] for k in _NAMES}  # 1% each, as the fast path
     return SegmentedCalibration(params=res.params, targets=tgt, errors=errs, validation=val, event_definition=seg,
