@@ -23,6 +23,12 @@ IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 
 
+def _one_line(exc: BaseException, limit: int = 240) -> str:
+    """An exception as one short line (decoders' messages may span lines)."""
+    text = " ".join(f"{type(exc).__name__}: {exc}".split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _gray(a: np.ndarray, source: str) -> np.ndarray:
     """One channel: RGB(A) frames are averaged over their colour channels."""
     if a.ndim == 3 and a.shape[-1] in (3, 4):
@@ -91,7 +97,7 @@ class _TiffSource(VideoSource):
                 pages = tif.pages
                 n = len(pages)
                 if n == 0:
-                    raise DataFileError(f"{path}: a TIFF file without images")
+                    raise DataFileError(f"{path}: cannot be decoded as TIFF (no image in it)")
                 p0 = pages.first
                 shapes = set()
                 # page shapes from the tags, without decoding the images
@@ -107,7 +113,7 @@ class _TiffSource(VideoSource):
         except DataFileError:
             raise
         except Exception as exc:  # noqa: BLE001 - tifffile raises many kinds
-            raise DataFileError(f"{path}: cannot be decoded as TIFF ({type(exc).__name__}: {exc})") from None
+            raise DataFileError(f"{path}: cannot be decoded as TIFF ({_one_line(exc)})") from None
         self._hmm = None
         self._htif = None
 
@@ -136,7 +142,7 @@ class _TiffSource(VideoSource):
         try:
             a = self._htif.pages[i].asarray()
         except Exception as exc:  # noqa: BLE001
-            raise DataFileError(f"{self.path}: frame {i} cannot be decoded ({type(exc).__name__}: {exc})") from None
+            raise DataFileError(f"{self.path}: frame {i} cannot be decoded ({_one_line(exc)})") from None
         return self._crop(self._check(a, i), roi)
 
     def close(self) -> None:
@@ -164,7 +170,7 @@ class _FolderSource(VideoSource):
                 with Image.open(f) as im:      # reads the header only
                     size = im.size
             except Exception as exc:  # noqa: BLE001
-                raise DataFileError(f"{f}: cannot be decoded as an image ({type(exc).__name__}: {exc})") from None
+                raise DataFileError(f"{f}: cannot be decoded as an image ({_one_line(exc)})") from None
             if not sizes:
                 sizes[size] = k
             elif size not in sizes:
@@ -183,7 +189,7 @@ class _FolderSource(VideoSource):
         except DataFileError:
             raise
         except Exception as exc:  # noqa: BLE001
-            raise DataFileError(f"{self.files[i]}: cannot be decoded ({type(exc).__name__}: {exc})") from None
+            raise DataFileError(f"{self.files[i]}: cannot be decoded ({_one_line(exc)})") from None
 
     def read(self, i: int, roi=None) -> np.ndarray:
         return self._crop(self._check(self._decode(i), i), roi)
@@ -209,7 +215,7 @@ class _ImageioSource(VideoSource):
         except StopIteration:
             raise DataFileError(f"{path}: a video without frames") from None
         except Exception as exc:  # noqa: BLE001
-            raise DataFileError(f"{path}: cannot be decoded as a video ({type(exc).__name__}: {exc})") from None
+            raise DataFileError(f"{path}: cannot be decoded as a video ({_one_line(exc)})") from None
         n = props.shape[0] if props.shape and len(props.shape) >= 3 else None
         if not n or n <= 0:
             n = sum(1 for _ in iio.imiter(path))
@@ -234,7 +240,7 @@ class _ImageioSource(VideoSource):
         except StopIteration:
             raise DataFileError(f"{self.path}: frame {i} cannot be decoded (the video ends early)") from None
         except Exception as exc:  # noqa: BLE001
-            raise DataFileError(f"{self.path}: frame {i} cannot be decoded ({type(exc).__name__}: {exc})") from None
+            raise DataFileError(f"{self.path}: frame {i} cannot be decoded ({_one_line(exc)})") from None
         return self._crop(self._check(a, i), roi)
 
 

@@ -42,6 +42,9 @@ class LocateSettings:
     min_peak : float
         Least distance-transform maximum of a disk, as a fraction of the smallest radius
         (smaller foreground specks are noise or a cut-off edge).
+    min_contrast : float
+        A frame whose thresholded foreground is not brighter than the background by this many
+        standard deviations of the pixel noise holds no disk (the threshold split noise).
 
     Examples
     --------
@@ -56,6 +59,7 @@ class LocateSettings:
     threshold: float | None = None
     min_separation: float = 0.6
     min_peak: float = 0.4
+    min_contrast: float = 4.0
 
     def __post_init__(self) -> None:
         real("min_radius_px", self.min_radius_px, positive=True)
@@ -117,7 +121,13 @@ def locate_frame(img: np.ndarray, settings: LocateSettings, *, frame: int = 0, o
             return _empty(frame)
         thr = float(threshold_otsu(g))
     mask = g > thr
-    if not mask.any():
+    if not mask.any() or mask.all():
+        return _empty(frame)
+    # a threshold that only splits noise (no disk in view): foreground hardly brighter than background
+    # (noise level: the median absolute deviation of the frame from its smoothed self, every other pixel of every other row)
+    resid = (img - g)[::2, ::2] if settings.smoothing > 0 else np.zeros(1)
+    noise = 1.4826 * float(np.median(np.abs(resid - np.median(resid))))
+    if float(g[mask].mean()) - float(g[~mask].mean()) < settings.min_contrast * max(noise, 1e-6):
         return _empty(frame)
     dt = ndi.distance_transform_edt(mask).astype(np.float32)
     min_peak = settings.min_peak * settings.min_radius_px

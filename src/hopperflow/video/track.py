@@ -380,7 +380,11 @@ def _link_and_write(chunks, name, clf, s, search_range, memory, out, progress, *
             vote_parts.append(pd.DataFrame(df[lpc].to_numpy() * w, columns=lpc).groupby(df["particle"].to_numpy()).sum())
             buf = []
 
-    with _bar(progress, n_frames, "link") as bar:
+    import warnings
+
+    with _bar(progress, n_frames, "link") as bar, warnings.catch_warnings():
+        # trackpy 0.7 calls DataFrame.join with keywords pandas deprecates; not ours to fix
+        warnings.filterwarnings("ignore", message=".*lsuffix.*", module="trackpy")
         n_buf = 0
         for g in pred.link_df_iter(nonempty, search_range, memory=memory, adaptive_stop=0.1 * search_range,
                                    adaptive_step=0.9, pos_columns=["x", "y"]):
