@@ -399,7 +399,7 @@ class FourStateModel:
 
     # ------------------------------------------------------------------ inference
     @classmethod
-    def fit(cls, events: pd.DataFrame, *, source: str = "events"):
+    def fit(cls, events: pd.DataFrame, *, source: str = "events", segmentation=None):
         """Maximum-likelihood estimates of (p, tau_f, tau_p, m_f) from an event table.
 
         Right-censored segments (``censored`` column) contribute their exposure but no ending.
@@ -410,12 +410,21 @@ class FourStateModel:
             An event table (see :mod:`hopperflow.events`).
         source : str
             Name of the table in error messages.
+        segmentation : Segmentation or 'recorded', optional
+            None (default): the table is taken as the four-state process itself (closed-form MLE).
+            A :class:`hopperflow.Segmentation` (or ``'recorded'``: the one the table records):
+            the table is taken as that segmentation of a four-state process, and the fit accounts
+            for what it hides -- pauses shorter than ``min_pause``, restarts that pass less than
+            ``min_flow_mass``, pauses of ``end_quiet`` taken for clogs, the five-frame window's
+            shift of the boundaries (:func:`hopperflow.fit.detection.fit_corrected`,
+            docs/fourstate.md "Detection limits").
 
         Returns
         -------
-        FourStateFit
-            Estimates, standard errors, confidence intervals, counts and the goodness of fit of
-            the predicted clogging-time distribution against a single exponential.
+        FourStateFit or CorrectedFourStateFit
+            Estimates, standard errors, confidence intervals, counts and (uncorrected fit) the
+            goodness of fit of the predicted clogging-time distribution against a single
+            exponential; the corrected fit also holds the uncorrected one as ``segmented``.
 
         Examples
         --------
@@ -424,6 +433,10 @@ class FourStateModel:
         >>> abs(fit.p - 0.6) < 4 * fit.stderr["p"]
         True
         """
+        if segmentation is not None:
+            from ..fit.detection import fit_corrected
+
+            return fit_corrected(events, segmentation, source=source)
         from .fourstate_fit import fit_fourstate
 
         return fit_fourstate(events, source=source)
