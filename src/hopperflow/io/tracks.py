@@ -405,8 +405,8 @@ def read_tracks(path, *, columns: dict | None = None, key: str | None = None, fl
     [[0.0, 5.0, 0.0], [1.0, 6.0, 1.0]]
     """
     parts = list(_raw_chunks(path, columns=columns, key=key, flows=flows, frames=frames))
-    if not parts:
-        raise DataFileError(f"{path}: no track rows")
+    if not parts or (flows is None and frames is None and not any(len(p) for p in parts)):
+        raise DataFileError(f"{path}: no track rows (only a header)" if parts else f"{path}: no track rows")
     df = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0].reset_index(drop=True)
     return df
 
@@ -723,6 +723,8 @@ def _numeric(col: pd.Series, dtype=None) -> np.ndarray:
     """A column as a numpy array of numbers (NaN where not a number), without copying numbers."""
     if col.dtype.kind in "iuf" and not isinstance(col.dtype, pd.api.extensions.ExtensionDtype):
         a = col.to_numpy()
+    elif col.dtype.kind in "bMm" or isinstance(col.dtype, pd.DatetimeTZDtype):
+        a = np.full(len(col), np.nan)  # booleans, dates, durations: not numbers of the track units
     else:
         a = pd.to_numeric(col, errors="coerce").to_numpy(float)
     return a.astype(dtype, copy=False) if dtype is not None else a
