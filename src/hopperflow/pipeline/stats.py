@@ -5,6 +5,11 @@ The four parameters p, tau_F, tau_P, m_F come from :meth:`hopperflow.model.fours
 and chi-square confidence intervals).  Distributions of whole flows (pause count, clogging time,
 total mass, the shares of flows with >= 1 and exactly 1 pause) use complete flows only: a censored
 flow's count and totals are lower bounds, and are reported separately.
+
+With the table's event definition (``segmentation=``), every group also gets the four-state
+parameters corrected for what that segmentation hides (:func:`hopperflow.fit.detection.fit_corrected`),
+and :func:`threshold_sensitivity` re-segments a mass series over a range of ``min_pause`` and
+``min_flow_mass`` to show how far the segmented and the corrected estimates move.
 """
 from __future__ import annotations
 
@@ -19,7 +24,8 @@ from ..errors import SchemaError
 from ..events import flow_rate, validate_events
 
 __all__ = ["OutletStatistics", "flow_statistics", "flow_totals", "flow_rate_samples", "flow_rate_histogram",
-           "flow_rate_histograms", "fokker_planck_fit"]
+           "flow_rate_histograms", "fokker_planck_fit", "SensitivityReport", "threshold_sensitivity",
+           "DEFAULT_SENSITIVITY_MIN_PAUSE", "DEFAULT_SENSITIVITY_MIN_FLOW_MASS"]
 
 
 def flow_totals(events: pd.DataFrame) -> pd.DataFrame:
@@ -84,6 +90,9 @@ class OutletStatistics:
         Kolmogorov-Smirnov distance and approximate p-value of the complete flows' clogging
         times (whole ensemble, and N = 0..3) and masses against the four-state predictions, and
         the chi-square test of the pause counts.
+    corrected : CorrectedFourStateFit or None
+        The four-state fit corrected for the segmentation's detection limits (None when no
+        segmentation was given); ``corrected_error`` says why it is missing when it failed.
     """
 
     outlet_width: float | None
@@ -97,6 +106,8 @@ class OutletStatistics:
     totals: pd.DataFrame
     comparison: dict = field(default_factory=dict)
     level: float = 0.95
+    corrected: object = None
+    corrected_error: str | None = None
 
     @property
     def model(self):
@@ -117,6 +128,7 @@ class OutletStatistics:
             "n_censored": self.n_censored,
             "confidence_level": self.level,
             "parameters": params,
+            **({"corrected": self._corrected_block()} if self.corrected is not None or self.corrected_error else {}),
             "units": units,
             "share_at_least_one_pause": {**self.share_paused, "ci": list(self.share_paused["ci"])},
             "share_exactly_one_pause": {**self.share_one_pause, "ci": list(self.share_one_pause["ci"])},
@@ -126,6 +138,14 @@ class OutletStatistics:
             "pause_count_pmf": self.pause_counts.to_dict(orient="list"),
             "comparison": self.comparison,
         }
+
+
+    def _corrected_block(self) -> dict:
+        """The ``corrected`` block of :meth:`as_dict`: p, tau_f, tau_p, m_f with estimate, stderr, ci."""
+        if self.corrected is None:
+            nan = {"estimate": math.nan, "stderr": math.nan, "ci": [math.nan, math.nan]}
+            return {**{k: dict(nan) for k in ("p", "tau_f", "tau_p", "m_f")}, "error": self.corrected_error}
+        return self.corrected.as_dict(self.level)
 
 
 def _ks(sample, cdf) -> dict:
@@ -162,7 +182,7 @@ def _compare(model, complete: pd.DataFrame, pmf: pd.DataFrame) -> dict:
 
 
 def flow_statistics(events: pd.DataFrame, *, by: str | None = "outlet_width", level: float = 0.95,
-                    source: str = "events") -> list[OutletStatistics]:
+                    source: str = "events", segmentation=None) -> list[OutletStatistics]:
     """Statistics of an event table, one entry per outlet size.
 
     Parameters
@@ -176,6 +196,10 @@ def flow_statistics(events: pd.DataFrame, *, by: str | None = "outlet_width", le
         Confidence level of the intervals.
     source : str
         Name of the table in messages.
+    segmentation : Segmentation or 'recorded', optional
+        The event definition the table was made with (``'recorded'``: the one it records); with
+        it every group also gets the detection-limit corrected fit (``corrected``).  A group whose
+        corrected fit fails keeps ``corrected = None`` and the reason in ``corrected_error``.
 
     Returns
     -------
@@ -195,6 +219,10 @@ def flow_statistics(events: pd.DataFrame, *, by: str | None = "outlet_width", le
     ev = validate_events(events, source=source)
     if len(ev) == 0:
         raise SchemaError(f"{source}: the event table is empty")
+    if segmentation is not None:
+        from ..fit.detection import resolve_fit_segmentation
+
+        segmentation = resolve_fit_segmentation(events, segmentation)
     groups = [(None, ev)]
     if by is not None and by in ev.columns:
         groups = [(float(k), g) for k, g in ev.groupby(by, sort=True)]
@@ -220,6 +248,13 @@ def flow_statistics(events: pd.DataFrame, *, by: str | None = "outlet_width", le
             share_one_pause=_share(int((complete["n_pauses"] == 1).sum()), nc, level),
             pause_counts=pmf, totals=totals,
             comparison=_compare(model, complete, pmf) if model is not None and nc else {}, level=level)
+        if segmentation is not None:
+            from ..errors import HopperflowError
+
+            try:
+                st.corrected = FourStateModel.fit(g, source=label, segmentation=segmentation)
+            except HopperflowError as exc:
+                st.corrected_error = str(exc)
         out.append(st)
     return out
 
@@ -334,3 +369,183 @@ def fokker_planck_fit(mass: pd.DataFrame, events: pd.DataFrame, fps: float, *, b
     labels = [0.0 if o is None else o for o in outlets]
     return fit_flow_rate_histograms(hists, outlets=labels, r1_over_r0=r1_over_r0, shared=(), n=n,
                                     max_nfev=max_nfev, kind=kind)
+
+
+# ============================================================================================
+# threshold sensitivity
+# ============================================================================================
+#: Default ``min_pause`` values of :func:`threshold_sensitivity`, s (the definition's own is added).
+DEFAULT_SENSITIVITY_MIN_PAUSE: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.3)
+#: Default ``min_flow_mass`` values of :func:`threshold_sensitivity`, m_L (the definition's own is added).
+DEFAULT_SENSITIVITY_MIN_FLOW_MASS: tuple[float, ...] = (1.0, 2.0, 3.0, 5.0, 10.0)
+_QUANTITIES = ("p", "tau_f", "tau_p", "m_f")
+_SENS_UNITS = {"p": "", "tau_f": "s", "tau_p": "s", "m_f": "m_L"}
+
+
+@dataclass
+class SensitivityReport:
+    """Segmented and corrected four-state estimates over a range of segmentation thresholds.
+
+    Attributes
+    ----------
+    segmentation : Segmentation
+        The reference definition; one threshold at a time is changed from it.
+    table : pandas.DataFrame
+        One row per outlet group, threshold (``min_pause`` or ``min_flow_mass``), value and
+        quantity (p, tau_f, tau_p, m_f): ``outlet_width, threshold, value, min_pause,
+        min_flow_mass, reference, quantity, segmented, segmented_se, corrected, corrected_se,
+        corrected_ci_lo, corrected_ci_hi, n_flows`` (``reference``: the row of the reference
+        definition).
+    level : float
+        Confidence level of the intervals.
+    notes : list of str
+        Settings that could not be used or fitted, and why.
+    """
+
+    segmentation: object
+    table: pd.DataFrame
+    level: float = 0.95
+    notes: list = field(default_factory=list)
+
+    def spread(self) -> pd.DataFrame:
+        """How far each estimate moves over each threshold's range.
+
+        Returns
+        -------
+        pandas.DataFrame
+            Per ``outlet_width, threshold, quantity``: ``segmented_range`` and ``corrected_range``
+            (max - min over the values), and the same in units of the median standard error
+            (``segmented_range_se``, ``corrected_range_se``).  A range of a few standard errors or
+            less means the estimate does not rest on that threshold.
+        """
+        rows = []
+        key = ["outlet_width", "threshold", "quantity"]
+        t = self.table.copy()
+        t["outlet_width"] = t["outlet_width"].fillna(-1.0)
+        for k, g in t.groupby(key, sort=False):
+            rec = dict(zip(key, k))
+            if rec["outlet_width"] == -1.0:
+                rec["outlet_width"] = None
+            for est in ("segmented", "corrected"):
+                v = g[est].to_numpy(float)
+                se = g[f"{est}_se"].to_numpy(float)
+                ok = np.isfinite(v)
+                rng = float(v[ok].max() - v[ok].min()) if ok.sum() >= 2 else math.nan
+                med = float(np.median(se[ok])) if ok.any() else math.nan
+                rec[f"{est}_range"] = rng
+                rec[f"{est}_range_se"] = rng / med if med and math.isfinite(med) and med > 0 else math.nan
+            rows.append(rec)
+        return pd.DataFrame(rows)
+
+    def as_dict(self) -> dict:
+        """JSON-ready: the reference definition, the rows, the spreads and the notes."""
+        return {"reference": {**self.segmentation.as_dict(), "name": self.segmentation.name},
+                "confidence_level": self.level, "units": dict(_SENS_UNITS),
+                "rows": self.table.to_dict(orient="records"), "spread": self.spread().to_dict(orient="records"),
+                "notes": list(self.notes)}
+
+
+def threshold_sensitivity(mass: pd.DataFrame, segmentation=None, *, min_pause=None, min_flow_mass=None,
+                          outlet_widths=None, level: float = 0.95, source: str = "mass") -> SensitivityReport:
+    """Re-segment a mass series over a range of thresholds; segmented and corrected fits of each.
+
+    Parameters
+    ----------
+    mass : pandas.DataFrame
+        Mass series ``flow_id, frame, t, mass``, each flow from its start (``analyze --mass-out``,
+        or :func:`hopperflow.pipeline.analyze.trim_to_starts`).
+    segmentation : Segmentation, optional
+        The reference definition (default ``Segmentation()``); ``min_pause`` and
+        ``min_flow_mass`` are varied one at a time from it.
+    min_pause : sequence of float, optional
+        Values of ``min_pause``, s (default :data:`DEFAULT_SENSITIVITY_MIN_PAUSE`); the
+        reference's own value is always included; values that leave no frame below
+        ``end_quiet`` are skipped with a note.
+    min_flow_mass : sequence of float, optional
+        Values of ``min_flow_mass``, m_L (default :data:`DEFAULT_SENSITIVITY_MIN_FLOW_MASS`).
+    outlet_widths : dict or pandas.Series, optional
+        ``flow_id -> D / d_L``: one group per outlet size (flows without an entry are left out);
+        default one group.
+    level : float
+        Confidence level of the corrected intervals.
+    source : str
+        Name of the series in messages.
+
+    Returns
+    -------
+    SensitivityReport
+
+    Examples
+    --------
+    >>> from hopperflow import FourStateModel
+    >>> from hopperflow.fit.detection import fourstate_mass_series
+    >>> m, off = fourstate_mass_series(FourStateModel(0.595, 0.77, 1.26, 69.4), 1500, seed=2)
+    >>> fid = np.repeat(np.arange(off.size - 1), np.diff(off))
+    >>> ms = pd.DataFrame({"flow_id": fid, "frame": np.arange(m.size) - off[fid], "t": 0.0, "mass": m})
+    >>> rep = threshold_sensitivity(ms, min_pause=[0.05, 0.2], min_flow_mass=[3.0])
+    >>> sorted(set(rep.table["value"][rep.table["threshold"] == "min_pause"]))
+    [0.05, 0.1, 0.2]
+    """
+    from ..errors import HopperflowError, ParameterError
+    from ..fit.detection import fit_corrected
+    from ..model.fourstate_fit import fit_fourstate
+    from ..segmentation import Segmentation
+    from .analyze import mass_to_events
+
+    ref = Segmentation() if segmentation is None else segmentation
+    if not isinstance(ref, Segmentation):
+        raise ParameterError("threshold sensitivity needs the laboratory's segmentation (a Segmentation), got "
+                             f"{type(ref).__name__}")
+    grids = {"min_pause": DEFAULT_SENSITIVITY_MIN_PAUSE if min_pause is None else tuple(min_pause),
+             "min_flow_mass": DEFAULT_SENSITIVITY_MIN_FLOW_MASS if min_flow_mass is None else tuple(min_flow_mass)}
+    for name, vals in grids.items():
+        if len(vals) == 0:
+            raise ParameterError(f"parameter {name!r}: give at least one value")
+    widths = None
+    if outlet_widths is not None:
+        widths = pd.Series(outlet_widths, dtype=float) if not isinstance(outlet_widths, pd.Series) else outlet_widths
+    rows, notes = [], []
+    cache: dict = {}
+    for name, vals in grids.items():
+        values = sorted({float(v) for v in vals} | {float(getattr(ref, name))})
+        for v in values:
+            try:
+                seg = ref.replace(**{name: v})
+            except HopperflowError as exc:
+                notes.append(f"{name} = {v:g}: skipped ({exc})")
+                continue
+            if seg not in cache:
+                ev = mass_to_events(mass, segmentation=seg, source=source)
+                if widths is not None:
+                    ev = ev.assign(outlet_width=ev["flow_id"].map(widths))
+                    ev = ev[np.isfinite(ev["outlet_width"].to_numpy(float))]
+                cache[seg] = ev
+            ev = cache[seg]
+            groups = [(None, ev)] if widths is None else [(float(k), g) for k, g in ev.groupby("outlet_width", sort=True)]
+            for key, g in groups:
+                label = f"{source} ({seg.name})" + ("" if key is None else f" (outlet_width={key:g})")
+                try:
+                    sfit = fit_fourstate(g, source=label)
+                except HopperflowError as exc:
+                    notes.append(f"{name} = {v:g}" + ("" if key is None else f", D = {key:g}") + f": no fit ({exc})")
+                    continue
+                try:
+                    cfit = fit_corrected(g, seg, source=label)
+                    cci = cfit.ci(level)
+                except HopperflowError as exc:
+                    cfit = None
+                    notes.append(f"{name} = {v:g}" + ("" if key is None else f", D = {key:g}")
+                                 + f": no corrected fit ({exc})")
+                for q in _QUANTITIES:
+                    rows.append({
+                        "outlet_width": key, "threshold": name, "value": v, "min_pause": seg.min_pause,
+                        "min_flow_mass": seg.min_flow_mass, "reference": seg == ref, "quantity": q,
+                        "segmented": float(getattr(sfit, q)), "segmented_se": float(sfit.stderr[q]),
+                        "corrected": float(getattr(cfit, q)) if cfit is not None else math.nan,
+                        "corrected_se": float(cfit.stderr[q]) if cfit is not None else math.nan,
+                        "corrected_ci_lo": float(cci[q][0]) if cfit is not None else math.nan,
+                        "corrected_ci_hi": float(cci[q][1]) if cfit is not None else math.nan,
+                        "n_flows": int(sfit.n_flows)})
+    cols = ["outlet_width", "threshold", "value", "min_pause", "min_flow_mass", "reference", "quantity", "segmented",
+            "segmented_se", "corrected", "corrected_se", "corrected_ci_lo", "corrected_ci_hi", "n_flows"]
+    return SensitivityReport(segmentation=ref, table=pd.DataFrame(rows, columns=cols), level=level, notes=notes)
