@@ -141,10 +141,10 @@ def test_cli_track_then_analyze(short, tmp_path, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("preset", ["mild", "hard"])
-def test_same_events_as_the_true_tracks(tmp_path, preset):
-    """The whole clip (a flow, a 3.3 s pause, a flow, a 0.4 s pause, a flow) at two noise/blur levels."""
-    path, info = render(tmp_path, "clip.tif", (0, 800), preset)
+def test_same_events_as_the_true_tracks(tmp_path):
+    """The whole clip (a flow, a 3.3 s pause, a flow, a 0.4 s pause, a flow) at the harder noise/blur
+    level (the milder one is the short clip above; both levels on the whole clip: docs/video.md)."""
+    path, info = render(tmp_path, "clip.tif", (0, 800), "hard")
     res = track(path, info, tmp_path / "t.parquet", processes=2)
     tk = pd.read_parquet(tmp_path / "t.parquet")
     truth = truth_of(info)
