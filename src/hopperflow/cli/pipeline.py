@@ -1,6 +1,7 @@
 """``hopperflow analyze`` (tracks -> events, mass series) and ``hopperflow stats`` (events -> statistics)."""
 from __future__ import annotations
 
+import math
 import warnings
 from pathlib import Path
 
@@ -71,8 +72,8 @@ def analyze(tracks, segmentation, segmentation_given, outlet_center, outlet_widt
     """Tracked grains -> ejected mass M(t) -> flows, pauses and clogs (event table).
 
     TRACKS is a trackpy table (frame, particle, x, y, diameter or size class), or an already
-    reduced mass series (flow_id, frame, t, mass; recognised by its columns), which goes straight
-    to the segmentation.
+    reduced mass series (flow_id, frame, t, mass; recognised by its columns), which is cut at each
+    flow's start by the tracks' rule (first motion, or --starts) and segmented.
     """
     from ..errors import ParameterError
     from ..io.events import write_events
@@ -83,20 +84,31 @@ def analyze(tracks, segmentation, segmentation_given, outlet_center, outlet_widt
 
     if _is_mass_series(tracks, key):
         from ..io.mass import read_mass
-        from ..pipeline.analyze import mass_to_events
+        from ..pipeline.analyze import analyze_mass
 
         mass = read_mass(tracks)
-        ev = mass_to_events(mass, segmentation=segmentation, source=str(tracks))
+        # the tracks' start rule: each flow starts at its first motion (or the given frame), so a
+        # quiet lead is not a zero-mass "flow" and a "pause"; a flow without motion is skipped
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", PipelineWarning)
+            res = analyze_mass(mass, segmentation=segmentation, starts=_read_starts(starts) if starts else None,
+                               split=bool(split), source=str(tracks))
+        for w in caught:
+            if issubclass(w.category, PipelineWarning):
+                click.echo(f"warning: {w.message}", err=True)
+        ev = res.events
         write_events(ev, out)
         if mass_out is not None:
-            write_mass(mass, mass_out)
+            write_mass(res.mass, mass_out)
         n_flows = int(ev["flow_id"].nunique()) if len(ev) else 0
         if as_json:
-            echo_json({"input": "mass series", "n_flows_analysed": n_flows, "events": len(ev),
+            echo_json({"input": "mass series", "n_flows_analysed": n_flows, "n_flows_skipped": len(res.report.skipped),
+                       "skipped": {str(k): v for k, v in res.report.skipped.items()}, "events": len(ev),
                        "event_definition": {**segmentation.as_dict(), "name": segmentation.name}})
         else:
-            echo_table([("input", "mass series", ""), ("flows analysed", n_flows, ""), ("events", len(ev), "rows")])
-            click.echo(f"events written to {out}")
+            echo_table([("input", "mass series", ""), ("flows analysed", n_flows, ""),
+                        ("flows skipped", len(res.report.skipped), ""), ("events", len(ev), "rows")])
+            click.echo(f"events written to {out}" + (f", mass series to {mass_out}" if mass_out else ""))
         return 0
     if outlet_center is None or outlet_width is None:
         raise ParameterError("options --outlet-center X Y and --outlet-width D are required for a tracks table")
@@ -176,18 +188,47 @@ def _read_event_tables(paths, segmentation, segmentation_given):
 @click.option("--level", type=float, default=0.95, show_default=True, help="Confidence level.")
 @click.option("--fp-fit", is_flag=True, help="With --mass: fit the flow-rate histograms by the Fokker-Planck "
               "quasi-stationary density (Fig. 3a).")
-def stats(events, segmentation, segmentation_given, as_json, plots, mass_path, level, fp_fit):
+@click.option("--sensitivity", is_flag=True,
+              help="Re-segment the --mass series over a range of min_pause and min_flow_mass values and report the "
+                   "segmented and the corrected estimates of each (table, JSON, and a figure with --plots).")
+@click.option("--sensitivity-min-pause", "sens_min_pause", default=None, metavar="LIST",
+              help="With --sensitivity: comma-separated min_pause values, s (default 0.05,0.1,0.15,0.2,0.3).")
+@click.option("--sensitivity-min-flow-mass", "sens_min_flow_mass", default=None, metavar="LIST",
+              help="With --sensitivity: comma-separated min_flow_mass values, m_L (default 1,2,3,5,10).")
+def stats(events, segmentation, segmentation_given, as_json, plots, mass_path, level, fp_fit, sensitivity,
+          sens_min_pause, sens_min_flow_mass):
     """Statistics per outlet size: p, tau_F, tau_P, m_F with intervals, pause shares, four-state comparison.
 
     EVENTS are one or more event tables; tables made with different event definitions are refused
     (their statistics do not mean the same thing).  The segmentation options state the definition
     of tables that do not record one (CSV), and are checked against those that do.
+
+    Every group also gets the four-state parameters corrected for what that segmentation hides
+    (pauses shorter than min_pause, restarts passing less than min_flow_mass, pauses of end_quiet,
+    the five-frame window; docs/fourstate.md): the ``corrected`` block next to ``parameters``.
     """
+    from ..errors import ParameterError
     from ..pipeline.stats import flow_rate_histogram, flow_statistics
+    from ..segmentation import Segmentation
 
     ev, definition = _read_event_tables(events, segmentation, segmentation_given)
     fps = definition.fps if hasattr(definition, "fps") else segmentation.fps
-    results = flow_statistics(ev, level=level, source=", ".join(map(str, events)))
+    if sensitivity and mass_path is None:
+        raise ParameterError("option '--sensitivity' needs '--mass MASS' (the mass series from analyze --mass-out: "
+                             "each threshold setting re-segments it)")
+    if not sensitivity and (sens_min_pause is not None or sens_min_flow_mass is not None):
+        raise ParameterError("options '--sensitivity-min-pause' and '--sensitivity-min-flow-mass' apply only with "
+                             "'--sensitivity'")
+    grids = {"min_pause": _float_list("--sensitivity-min-pause", sens_min_pause),
+             "min_flow_mass": _float_list("--sensitivity-min-flow-mass", sens_min_flow_mass)}
+    corrected_def = definition if isinstance(definition, Segmentation) else None
+    if sensitivity and corrected_def is None:
+        raise ParameterError(f"option '--sensitivity' needs segmented events; these are {definition.name}")
+    results = flow_statistics(ev, level=level, source=", ".join(map(str, events)), segmentation=corrected_def)
+    if corrected_def is None:
+        for r in results:
+            r.corrected_error = (f"no detection-limit correction for {definition.name}: it applies to the "
+                                 "laboratory's segmentation")
     out = {"groups": [r.as_dict() for r in results],
            "event_definition": {**definition.as_dict(), "name": definition.name}}
     mass = None
@@ -197,6 +238,20 @@ def stats(events, segmentation, segmentation_given, as_json, plots, mass_path, l
         mass = read_mass(mass_path)
         h, e = flow_rate_histogram(mass, fps, events=ev, bins=60)
         out["flow_rate_histogram"] = {"density": h.tolist(), "edges_mL_per_s": e.tolist()}
+    sens = None
+    if sensitivity:
+        from ..pipeline.stats import threshold_sensitivity
+
+        if len(events) > 1:
+            raise ParameterError("option '--sensitivity' re-segments the --mass series: give the one event table "
+                                 "made from it")
+        widths = None
+        if "outlet_width" in ev.columns:
+            widths = ev.groupby("flow_id", sort=True)["outlet_width"].first()
+        sens = threshold_sensitivity(mass, corrected_def, min_pause=grids["min_pause"],
+                                     min_flow_mass=grids["min_flow_mass"], outlet_widths=widths, level=level,
+                                     source=str(mass_path))
+        out["sensitivity"] = sens.as_dict()
     fp = None
     if fp_fit:
         if mass is None:
@@ -238,6 +293,16 @@ def stats(events, segmentation, segmentation_given, as_json, plots, mass_path, l
             with atomic_path(d / "fig1b.png") as tmp:
                 fig.savefig(tmp, dpi=120, format="png")
             written.append(str(d / "fig1b.png"))
+        if sens is not None and len(sens.table):
+            from ..plots.sensitivity import sensitivity_figure
+
+            widths = sorted(set(sens.table["outlet_width"].dropna().tolist())) or [None]
+            for D in widths:
+                tag = "all" if D is None else f"D{D:g}"
+                fig = sensitivity_figure(sens, outlet_width=D)
+                with atomic_path(d / f"sensitivity_{tag}.png") as tmp:
+                    fig.savefig(tmp, dpi=120, format="png")
+                written.append(str(d / f"sensitivity_{tag}.png"))
         out["plots"] = written
     if as_json:
         echo_json(out)
@@ -250,6 +315,14 @@ def stats(events, segmentation, segmentation_given, as_json, plots, mass_path, l
             pr = g["parameters"][name]
             rows.append((name, f"{pr['estimate']:.4g} +- {pr['stderr']:.2g}  [{pr['ci'][0]:.4g}, {pr['ci'][1]:.4g}]",
                          unit))
+        corr = g.get("corrected") or {}
+        if corr.get("error"):
+            rows.append(("corrected", f"not available: {corr['error']}", ""))
+        elif corr:
+            for name, unit in (("p", ""), ("tau_f", "s"), ("tau_p", "s"), ("m_f", "m_L")):
+                pr = corr[name]
+                rows.append((f"{name} corrected", f"{pr['estimate']:.4g} +- {pr['stderr']:.2g}  "
+                             f"[{pr['ci'][0]:.4g}, {pr['ci'][1]:.4g}]", unit))
         rows.append((">= 1 pause", f"{g['share_at_least_one_pause']['value']:.3f}", ""))
         rows.append(("exactly 1 pause", f"{g['share_exactly_one_pause']['value']:.3f}", ""))
         rows.append(("mean clog time", g["mean_clog_time_s"], "s"))
@@ -259,6 +332,8 @@ def stats(events, segmentation, segmentation_given, as_json, plots, mass_path, l
             if k in comp:
                 rows.append((f"KS {k} vs four-state", f"{comp[k]['ks']:.3f} (p = {comp[k]['pvalue']:.3g})", ""))
         echo_table(rows)
+    if sens is not None:
+        _echo_sensitivity(sens)
     if "fokker_planck" in out:
         f = out["fokker_planck"]
         for k, D in enumerate(f["outlets_dl"]):
@@ -268,6 +343,55 @@ def stats(events, segmentation, segmentation_given, as_json, plots, mass_path, l
     for p in out.get("plots", []):
         click.echo(f"plot written to {p}")
     return 0
+
+
+def _float_list(option, text):
+    """A comma-separated list of numbers (None stays None)."""
+    if text is None:
+        return None
+    from ..errors import ParameterError
+
+    try:
+        values = [float(v) for v in str(text).split(",") if v.strip()]
+    except ValueError:
+        raise ParameterError(f"option '{option}' must be comma-separated numbers, got {text!r}") from None
+    if not values:
+        raise ParameterError(f"option '{option}': give at least one value")
+    return values
+
+
+def _echo_sensitivity(sens):
+    """Print the threshold-sensitivity table: one line per setting, segmented -> corrected."""
+    t = sens.table
+    click.echo(f"threshold sensitivity (reference {sens.segmentation.name}); each cell: segmented -> corrected")
+    for D, gd in t.groupby(t["outlet_width"].fillna(-1.0), sort=True):
+        if D != -1.0:
+            click.echo(f"outlet width D = {D:g} d_L")
+        for thr, gt in gd.groupby("threshold", sort=False):
+            unit = "s" if thr == "min_pause" else "m_L"
+            lines = []
+            for v, gv in gt.groupby("value", sort=True):
+                cells = []
+                for q in ("p", "tau_f", "tau_p", "m_f"):
+                    r = gv[gv["quantity"] == q].iloc[0]
+                    cells.append(f"{r['segmented']:.4g} +- {r['segmented_se']:.2g} -> "
+                                 f"{r['corrected']:.4g} +- {r['corrected_se']:.2g}")
+                lines.append((f"{v:g}" + ("*" if bool(gv["reference"].iloc[0]) else ""), cells))
+            heads = ("p", "tau_f [s]", "tau_p [s]", "m_f [m_L]")
+            width = max([len(h) for h in heads] + [len(c) for _, cells in lines for c in cells])
+            first = max([len(f"{thr} [{unit}]")] + [len(v) for v, _ in lines])
+            click.echo(f"  {thr + ' [' + unit + ']':<{first}}  " + "  ".join(f"{h:<{width}}" for h in heads).rstrip())
+            for v, cells in lines:
+                click.echo(f"  {v:<{first}}  " + "  ".join(f"{c:<{width}}" for c in cells).rstrip())
+    spread = sens.spread()
+    for _, r in spread.iterrows():
+        where = "" if r["outlet_width"] is None or (isinstance(r["outlet_width"], float) and math.isnan(r["outlet_width"])) \
+            else f"D = {r['outlet_width']:g}: "
+        click.echo(f"  {where}{r['quantity']} over {r['threshold']}: segmented moves {r['segmented_range_se']:.1f} SE, "
+                   f"corrected {r['corrected_range_se']:.1f} SE")
+    click.echo("  (* the reference definition; a move of a few SE or less does not rest on the threshold)")
+    for n in sens.notes:
+        click.echo(f"  note: {n}")
 
 
 COMMANDS = [analyze, stats]

@@ -18,7 +18,8 @@ from .mass import check_orientation, MassAccumulator, _TrackOrderError, _assembl
 from .meta import TrackMetadata
 from .report import PipelineReport
 
-__all__ = ["first_motion", "trim_to_starts", "split_recordings", "mass_to_events", "analyze_tracks", "Analysis"]
+__all__ = ["first_motion", "trim_to_starts", "split_recordings", "mass_to_events", "analyze_mass", "analyze_tracks",
+           "Analysis"]
 
 logger = logging.getLogger(__name__)
 
@@ -338,6 +339,70 @@ def mass_to_events(mass: pd.DataFrame, *, segmentation=None, fps: float | None =
     if outlet_width is not None:
         ev["outlet_width"] = float(outlet_width)
     return ev
+
+
+def analyze_mass(mass: pd.DataFrame, *, segmentation=None, starts: dict | None = None, split: bool = False,
+                 start_tol: float = DEFAULT_START_TOL, outlet_width: float | None = None,
+                 source: str = "mass") -> Analysis:
+    """An already-reduced mass series -> start of each flow -> events (the tracks' start rule).
+
+    A laboratory mass series may begin before the flow does (the quiet lead between the trigger
+    and the first grain).  Segmented as it is, every flow would begin with a zero-mass "flow" of
+    two frames (frames 0 and 1 flow by definition) and a "pause" for the rest of the lead.  So the
+    series is cut at each flow's start exactly as tracks are (:func:`trim_to_starts`: the first
+    motion, or the given start frame), and a flow that never moves is skipped and reported, not
+    emitted as a flow segment without mass.  The rule leaves a series that already starts at its
+    flow's start (``analyze --mass-out``, a simulation) as it is.
+
+    Parameters
+    ----------
+    mass : pandas.DataFrame
+        ``flow_id, frame, t, mass`` with consecutive frames per flow.
+    segmentation : Segmentation, optional
+        The event definition (default ``Segmentation()``).
+    starts : dict, optional
+        ``flow_id -> start frame`` (with ``split``: a list of start frames per recording).
+    split : bool
+        Treat each ``flow_id`` as a recording that may hold several flows (:func:`split_recordings`).
+    start_tol : float
+        Start-detection tolerance, m_L (:func:`first_motion`).
+    outlet_width : float, optional
+        D / d_L, stored as column ``outlet_width``.
+    source : str
+        Name of the series in messages.
+
+    Returns
+    -------
+    Analysis
+        ``meta`` is None; ``mass`` is the trimmed series.
+
+    Examples
+    --------
+    >>> fps = 130.0
+    >>> w = np.r_[np.zeros(39), np.full(130, 90.0), np.zeros(130), np.full(100, 80.0), np.zeros(700)]
+    >>> ms = pd.DataFrame({"flow_id": 0, "frame": np.arange(w.size + 1), "t": np.arange(w.size + 1) / fps,
+    ...                    "mass": np.r_[0.0, np.cumsum(w) / fps]})
+    >>> res = analyze_mass(ms)
+    >>> res.events["kind"].tolist(), res.events["mass"].round(1).tolist()
+    (['flow', 'pause', 'flow'], [90.0, 0.0, 61.5])
+    """
+    definition = _events.resolve_segmentation(segmentation)
+    report = PipelineReport(source=source)
+    if len(mass):
+        report.flows_analysed = sorted({_py(f) for f in pd.unique(mass["flow_id"])})
+    if split:
+        trimmed = split_recordings(mass, starts=starts, segmentation=definition, tol=start_tol, report=report,
+                                   source=source)
+        report.flows_analysed = sorted(set(trimmed["flow_id"].tolist())) if len(trimmed) else []
+    else:
+        trimmed = trim_to_starts(mass, definition.fps, starts=starts, w_zero=definition.w_zero, tol=start_tol,
+                                 report=report, source=source)
+    if len(trimmed) == 0:
+        reasons = "; ".join(list(report.skipped.values())[:3])
+        raise _no_flow_error(source, reasons)
+    ev = mass_to_events(trimmed, segmentation=definition, outlet_width=outlet_width, source=source)
+    settings = {**definition.settings(), "start_tol": start_tol, "event_definition": definition.as_dict()}
+    return Analysis(events=ev, mass=trimmed, report=report, meta=None, settings=settings)
 
 
 def _check_meta(meta):
