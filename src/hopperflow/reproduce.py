@@ -284,9 +284,11 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     bar.close()
     hist_fit = law = None
     n_grid = 500 if quick else 800
+    # the fit models the same Psi as the simulated preset (its backstop below zero included)
+    psi = {"psi": params.psi, "psi_params": dict(params.psi_params)} if not callable(params.psi) else {}
     try:
         hist_fit = fit_flow_rate_histograms(hists_x, outlets=list(OUTLETS), n=n_grid, kind="occupation",
-                                            r1_over_r0=params.r1 / params.r0)
+                                            r1_over_r0=params.r1 / params.r0, **psi)
         law = fit_outlet_law(hist_fit.outlets, hist_fit.delta_tilde, hist_fit.delta_tilde_std)
         results["delta_tilde_law_a"] = {"paper": law_a, "this_run": float(law.a), "ci": _ci_normal(law.a, law.a_std)}
     except HopperflowError as exc:
@@ -294,7 +296,7 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
         results["delta_tilde_law_a"] = {"paper": law_a, "this_run": None, "ci": [None, None]}
     try:
         fit_w = fit_flow_rate_histograms(hists_w, outlets=list(OUTLETS), n=n_grid, kind="occupation",
-                                         r1_over_r0=params.r1 / params.r0, max_nfev=200)
+                                         r1_over_r0=params.r1 / params.r0, max_nfev=200, **psi)
         law_w = fit_outlet_law(fit_w.outlets, fit_w.delta_tilde, fit_w.delta_tilde_std)
         results["delta_tilde_law_a"]["a_from_W_histograms"] = float(law_w.a)
         notes.append(f"the same fit to histograms of the pipeline's W (five-frame slope) gives a = {law_w.a:.3f} "
@@ -414,4 +416,8 @@ def _arches_stage(notes: list, progress: bool, segmentation=None):
             summary[f"classifier {name}: ROC AUC"] = f"{r.auc:.3f} [{r.auc_ci[0]:.3f}, {r.auc_ci[1]:.3f}]"
     except HopperflowError as exc:
         notes.append(f"pause-vs-clog classifier skipped: {exc}")
+        if "hopperflow[ml]" in str(exc):  # a base install: say so on the terminal as well
+            import sys
+
+            print("note: arch classifier skipped; install hopperflow[ml] (scikit-learn) for it", file=sys.stderr)
     return figs, summary

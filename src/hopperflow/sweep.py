@@ -280,6 +280,11 @@ def run_sweep(grid: SweepGrid, out, *, scheduler: str | None = None, n_workers: 
     pandas.DataFrame
         One row per grid point, in grid order.
     """
+    if not serial:  # before anything is written: a base install has no Dask
+        try:
+            import dask.distributed  # noqa: F401
+        except ImportError:
+            raise ParameterError("the sweep needs Dask: pip install 'hopperflow[dask]' (or use --serial)") from None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     points_dir = out / "points"

@@ -157,6 +157,7 @@ def evaluate_classifiers(arches: pd.DataFrame, *, features=DEFAULT_FEATURES, mod
     ParameterError
         Fewer than ``n_splits`` events in a class, or a bad parameter.
     """
+    _sklearn()  # one line naming the extra when scikit-learn is missing
     from sklearn.metrics import roc_curve
     from sklearn.model_selection import StratifiedKFold
 

@@ -167,6 +167,9 @@ def run_dem(config: DEMConfig | None = None, *, n_flows: int, seed: int, out, pr
         raise ParameterError(f"n_flows: must be an integer >= 0, got {n_flows}")
     if int(seed) != seed or seed < 0:
         raise ParameterError(f"seed: must be an integer >= 0, got {seed}")
+    from ._lammps import import_lammps
+
+    import_lammps()  # before anything is written: a base install has no LAMMPS (one line naming the extra)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / ".parts").mkdir(exist_ok=True)
