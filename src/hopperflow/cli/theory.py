@@ -197,6 +197,9 @@ def _read_stats(path, outlet):
               help="(r0 + r1) tau_F, the hidden mode's switching speed; 0 to fit it from --histogram.")
 @click.option("--histogram", "histogram_path", type=click.Path(dir_okay=False), default=None,
               help="Measured flow-rate histogram, CSV with columns lo, hi, count (m_L/s).")
+@click.option("--backstop", type=float, default=0.0, show_default=True,
+              help="Stiffen the drift below zero flow: Psi family 'backstop' with a = BACKSTOP (restoring rate "
+                   "a/tau0); keeps the back-flow of pauses small. 0: the paper's Psi = 1.")
 @event_options
 @click.option("--flows", "n_flows", type=int, default=20_000, show_default=True,
               help="Flows per simulation of the calibration iteration (segmented events).")
@@ -207,8 +210,8 @@ def _read_stats(path, outlet):
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), required=True, help="PARAMS.toml to write.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
 def calibrate_cmd(p, tau_f, tau_p, m_f, stats_path, delta_tilde, outlet, law_a, delta_tilde_error, n_trajectories,
-                  errors_text, switching, histogram_path, definition, definition_given, n_flows, validation_flows, seed,
-                  n, out_path, as_json):
+                  errors_text, switching, histogram_path, backstop, definition, definition_given, n_flows,
+                  validation_flows, seed, n, out_path, as_json):
     """Find Langevin parameters that reproduce measured (p, tau_F, tau_P, m_F); writes PARAMS.toml.
 
     By default the targets mean the laboratory's segmentation of the mass series, and the
@@ -249,19 +252,22 @@ def calibrate_cmd(p, tau_f, tau_p, m_f, stats_path, delta_tilde, outlet, law_a, 
     elif n_trajectories is not None:
         errors = count_errors(p, tau_f, tau_p, m_f, n_trajectories)
     hist = _read_histogram(histogram_path) if histogram_path is not None else None
+    psi = {"psi": "backstop", "psi_params": {"a": backstop}} if backstop else {"psi": "constant", "psi_params": None}
+    if backstop < 0:
+        raise ParameterError(f"option --backstop must be >= 0, got {backstop:g}")
     if definition.kind == "thresholds":
         return _calibrate_thresholds(p, tau_f, tau_p, m_f, delta_tilde, errors, delta_tilde_error, switching, hist,
-                                     definition, n, out_path, as_json)
+                                     definition, n, out_path, as_json, psi)
     from ..fit.simulation import calibrate_segmented
 
     start = None
     if hist is not None or delta_tilde is None:
         # the flow-rate histogram informs delta_tilde (and the switching speed with --switching 0)
         fp = calibrate(p, tau_f, tau_p, m_f, delta_tilde=delta_tilde, errors=errors,
-                       switching=(None if switching == 0 else switching), histogram=hist, n=n)
+                       switching=(None if switching == 0 else switching), histogram=hist, n=n, **psi)
         start, delta_tilde, switching = fp.params, fp.delta_tilde, fp.switching
     res = calibrate_segmented(p, tau_f, tau_p, m_f, delta_tilde=delta_tilde, segmentation=definition, errors=errors,
-                              switching=switching, start=start, n_flows=n_flows, seed=seed,
+                              switching=switching, start=start, n_flows=n_flows, seed=seed, **psi,
                               validation_flows=validation_flows)
     res.to_toml(out_path)
     par = res.params
@@ -289,13 +295,13 @@ def calibrate_cmd(p, tau_f, tau_p, m_f, stats_path, delta_tilde, outlet, law_a, 
 
 
 def _calibrate_thresholds(p, tau_f, tau_p, m_f, delta_tilde, errors, delta_tilde_error, switching, hist, definition,
-                          n, out_path, as_json):
+                          n, out_path, as_json, psi):
     from ..fit.calibrate import calibrate
 
     res = calibrate(p, tau_f, tau_p, m_f, delta_tilde=delta_tilde, errors=errors,
                     delta_tilde_error=delta_tilde_error, switching=(None if switching == 0 else switching),
                     histogram=hist, x_stop=definition.x_stop, x_restart=definition.x_restart,
-                    min_pause=definition.min_pause, end_quiet=definition.end_quiet, n=n)
+                    min_pause=definition.min_pause, end_quiet=definition.end_quiet, n=n, **psi)
     res.to_toml(out_path)
     par = res.params
     out = {"params": {k: getattr(par, k) for k in ("x0", "tau0", "delta", "eps", "r0", "r1", "r10")},

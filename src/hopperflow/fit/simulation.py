@@ -289,7 +289,8 @@ def _unreachable(exc: ConvergenceError, history: list, targets: dict, definition
 
 def calibrate_segmented(p: float, tau_f: float, tau_p: float, m_f: float, *, delta_tilde: float,
                         segmentation=None, errors: dict | None = None, switching: float = 10.0,
-                        start: LangevinParams | None = None, n_flows: int = 20_000, seed: int = 7,
+                        start: LangevinParams | None = None, psi="constant", psi_params: dict | None = None,
+                        n_flows: int = 20_000, seed: int = 7,
                         validation_flows: int = 60_000, rtol: float = 0.005, max_iter: int = 20) -> SegmentedCalibration:
     """Langevin parameters whose *segmented* simulation reproduces measured (p, tau_F, tau_P, m_F).
 
@@ -317,6 +318,9 @@ def calibrate_segmented(p: float, tau_f: float, tau_p: float, m_f: float, *, del
         (r0 + r1) tau_F, the hidden mode's switching speed, held fixed (default 10).
     start : LangevinParams, optional
         Starting point instead of the first-passage calibration.
+    psi, psi_params
+        The fixed nonlinearity Psi (see :data:`hopperflow.model.params.PSI_FAMILIES`); e.g.
+        ``psi="backstop", psi_params={"a": 0.5}`` keeps the back-flow of pauses small.
     n_flows : int
         Flows per simulation in the iteration.
     seed : int
@@ -357,7 +361,9 @@ def calibrate_segmented(p: float, tau_f: float, tau_p: float, m_f: float, *, del
     switching = real("switching", switching, positive=True)
     if start is None:
         start = calibrate(tgt["p"], tgt["tau_f"], tgt["tau_p"], tgt["m_f"], delta_tilde=delta_tilde,
-                          switching=switching).params
+                          switching=switching, psi=psi, psi_params=psi_params).params
+    elif psi != "constant" or psi_params:
+        start = start.replace(psi=psi, psi_params=dict(psi_params or {}))
     history: list = []
     try:
         res = refine_by_simulation(start, tgt, n_flows=n_flows, seed=seed, validation_flows=200,

@@ -435,6 +435,12 @@ def _psi(x, code, a, invx0, table, tlo, thi):
 @njit(cache=True, inline="always")
 def _h(x, x0, cf, code, a, invx0, table, tlo, thi):
     # f(x) = x h(x)
+    if code == 4:
+        # backstop: Psi = 1 at x >= 0; below, the linear restoring term a |x| / tau0 = a cf x0^2 |x|
+        # (written without Psi's pole at 0-)
+        if x < 0.0:
+            return -x * (x - x0) * cf - a * cf * x0 * x0
+        return -x * (x - x0) * cf
     return -x * (x - x0) * _psi(x, code, a, invx0, table, tlo, thi) * cf
 
 
@@ -660,8 +666,10 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
     m_min = S[S_MMIN]
     k_max = int(S[S_KMAX])
     em = int(S[S_SCHEME]) == SCHEME_EM
-    brown = S[S_PAUSE] == PAUSE_BROWNIAN and eps > 0.0
-    taylor = S[S_FAR] == FAR_TAYLOR and code == 0
+    # the exact Brownian pause step needs a weak drift below 0: not with the backstop's
+    brown = S[S_PAUSE] == PAUSE_BROWNIAN and eps > 0.0 and code != 4
+    # Psi = 1 wherever the far region lies (x + shift >= xb > shift means x > 0): the backstop too
+    taylor = S[S_FAR] == FAR_TAYLOR and (code == 0 or (code == 4 and xb > e_shift))
     store = S[S_STORE] != 0.0
     fcap = f_mass.shape[0]
     thr = int(S[S_EVMODE]) == EV_THRESHOLDS

@@ -27,13 +27,17 @@ __all__ = ["LangevinParams", "PSI_FAMILIES"]
 #:
 #: - ``constant``: Psi = 1 (the paper's default);
 #: - ``exponential``: Psi = exp(a (u - 1)), any real ``a``;
-#: - ``quadratic``: Psi = 1 + a (u - 1)^2, ``a >= 0``.
+#: - ``quadratic``: Psi = 1 + a (u - 1)^2, ``a >= 0``;
+#: - ``backstop``: Psi = 1 for u >= 0 and 1 + a / (|u| (1 + |u|)) for u < 0, ``a >= 0``: the drift
+#:   below zero flow gains a linear restoring term, f(x < 0) = x^2 (x0 - x) / (tau0 x0^2) + a |x| / tau0,
+#:   which keeps the back-flow of a pause small (rate a / tau0); the flow itself (x >= 0) is unchanged.
 PSI_FAMILIES: dict[str, tuple[str, ...]] = {
     "constant": (),
     "exponential": ("a",),
     "quadratic": ("a",),
+    "backstop": ("a",),
 }
-_PSI_CODES = {"constant": 0, "exponential": 1, "quadratic": 2, "callable": 3}
+_PSI_CODES = {"constant": 0, "exponential": 1, "quadratic": 2, "callable": 3, "backstop": 4}
 _KEYS = ("x0", "tau0", "delta", "eps", "r0", "r1", "r10")
 
 
@@ -44,6 +48,10 @@ def _psi_eval(family: str, a: float, u: np.ndarray) -> np.ndarray:
         return np.exp(a * (u - 1.0))
     if family == "quadratic":
         return 1.0 + a * (u - 1.0) ** 2
+    if family == "backstop":
+        au = np.abs(np.minimum(u, 0.0))
+        with np.errstate(divide="ignore"):
+            return np.where(u < 0, 1.0 + a / np.maximum(au * (1.0 + au), 1e-300), 1.0)
     raise AssertionError(family)
 
 
@@ -123,8 +131,8 @@ class LangevinParams:
                 raise ParameterError(f"parameter 'psi_params': family {self.psi!r} needs {sorted(missing)}")
             for key in need:
                 params[key] = real(f"psi_params.{key}", params[key])
-            if self.psi == "quadratic" and params["a"] < 0:
-                raise ParameterError("parameter 'psi_params.a' must be >= 0 for the quadratic family (Psi > 0)")
+            if self.psi in ("quadratic", "backstop") and params["a"] < 0:
+                raise ParameterError(f"parameter 'psi_params.a' must be >= 0 for the {self.psi} family (Psi > 0)")
         object.__setattr__(self, "psi_params", params)
 
     # ---- derived quantities -------------------------------------------------------------
