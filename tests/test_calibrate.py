@@ -121,7 +121,8 @@ def test_joint_histogram_fit_and_outlet_law_recover_the_truth():
     base = load_preset("paper-D3.86")
     D = np.array([3.2, 3.5, 3.86, 4.2, 4.6])
     hists, truth = synthetic_histograms(base, D, n_samples=20000, seed=11)
-    fit = fit_flow_rate_histograms(hists, outlets=D, r1_over_r0=base.r1 / base.r0)
+    fit = fit_flow_rate_histograms(hists, outlets=D, r1_over_r0=base.r1 / base.r0, psi=base.psi,
+                                   psi_params=base.psi_params)
     true_dt = np.array([t["delta_tau0"] / t["x0"] ** 2 for t in truth])
     z = (fit.delta_tilde - true_dt) / fit.delta_tilde_std
     assert np.all(np.abs(z) < 3.5), z
@@ -131,7 +132,10 @@ def test_joint_histogram_fit_and_outlet_law_recover_the_truth():
     # multinomial data: the deviance is chi-square with dof degrees of freedom
     assert fit.deviance < fit.dof + 4 * math.sqrt(2 * fit.dof)
     law = fit_outlet_law(D, fit.delta_tilde, fit.delta_tilde_std)
-    assert abs(law.a - 0.89) < 3.5 * law.a_std
+    # the outlets share eps tau0 and r0 tau0, so their delta_tilde errors are correlated (seen:
+    # all five z within 0.4 of each other) while the law's a_std treats them as independent; for
+    # fully correlated errors the standard error of a is sqrt(5) a_std
+    assert abs(law.a - 0.89) < 3.5 * math.sqrt(D.size) * law.a_std
     free = fit_outlet_law(D, fit.delta_tilde, fit.delta_tilde_std, exponent=None)
     assert abs(free.exponent - 2.0) < 3.5 * free.exponent_std
 
