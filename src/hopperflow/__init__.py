@@ -21,6 +21,7 @@ from .model.fokker_planck import OccupationResult, QSDResult, occupation_density
 from .model.fourstate import FourStateModel
 from .model.fourstate_fit import ClogTimeGoodnessOfFit, FourStateFit
 from .model.langevin import LangevinResult, simulate
+from .model.predict import Prediction, predict
 from .model.params import LangevinParams
 from .model.potential import barrier, effective_potential
 from .model.presets import load_preset, preset_names
@@ -52,6 +53,8 @@ __all__ = [
     "open_series",
     "simulate",
     "LangevinResult",
+    "predict",
+    "Prediction",
     "quasi_stationary",
     "QSDResult",
     "occupation_density",
