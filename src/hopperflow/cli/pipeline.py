@@ -184,7 +184,7 @@ def _read_event_tables(paths, segmentation, segmentation_given):
 @click.option("--plots", "plots", type=click.Path(file_okay=False), default=None,
               help="Write Fig. 2(b)-(e) per outlet size (and Fig. 1b with --mass) into DIR.")
 @click.option("--mass", "mass_path", type=click.Path(dir_okay=False), default=None,
-              help="Mass series (from analyze --mass-out) for the flow-rate histogram.")
+              help="Mass series (from analyze --mass-out) for the flow-rate histogram and --sensitivity.")
 @click.option("--level", type=float, default=0.95, show_default=True, help="Confidence level.")
 @click.option("--fp-fit", is_flag=True, help="With --mass: fit the flow-rate histograms by the Fokker-Planck "
               "quasi-stationary density (Fig. 3a).")
@@ -205,7 +205,7 @@ def stats(events, segmentation, segmentation_given, as_json, plots, mass_path, l
 
     Every group also gets the four-state parameters corrected for what that segmentation hides
     (pauses shorter than min_pause, restarts passing less than min_flow_mass, pauses of end_quiet,
-    the five-frame window; docs/fourstate.md): the ``corrected`` block next to ``parameters``.
+    the five-frame window; docs/fourstate.md): the "corrected" block next to "parameters".
     """
     from ..errors import ParameterError
     from ..pipeline.stats import flow_rate_histogram, flow_statistics
