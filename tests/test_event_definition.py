@@ -145,3 +145,21 @@ def test_closed_chain_analyze_stats_calibrate_simulate_stats(capsys, tmp_path):
         se = math.hypot(g0[k]["stderr"], g1[k]["stderr"])
         # the calibration's own Monte Carlo error (10,000 flows per iteration) adds about one more se
         assert abs(g1[k]["estimate"] - g0[k]["estimate"]) < 4 * se, (k, g0[k], g1[k])
+
+
+def test_shipped_dem_sample_relabelled_by_the_segmentation():
+    from hopperflow.dem.labels import label_stops
+    from hopperflow.dem.sample import load_dem_sample
+
+    s = load_dem_sample()
+    lab = label_stops(s["snapshots"], s["mass"]).groupby("event_id").first()
+    engine = s["snapshots"].groupby("event_id").first()["outcome"]
+    # a stop the engine calls a clog (no exit for 5 s) is the segmentation's clog too
+    clogs = engine[engine == "clog"].index
+    assert (lab.reindex(clogs)["outcome"].dropna() == "clog").all()
+    assert lab.reindex(clogs)["outcome"].notna().mean() > 0.95
+    # the rest moves only where the rules differ (restarts under min_flow_mass, gaps under min_pause)
+    changed = (lab["outcome"] != lab["engine_outcome"]).mean()
+    assert changed < 0.1
+    pauses = lab[lab["outcome"] == "pause"]
+    assert (pauses["duration"] >= 0.1 - 1e-9).all()

@@ -26,10 +26,13 @@ __all__ = ["calibration_summary", "run_calibration", "TARGETS"]
 TARGETS = {"mass_mL": 117.0, "rate_mL_per_s": 58.0, "pause_share": 0.38, "factor": 1.5, "min_pause_share": 0.2}
 
 
-def calibration_summary(flows: list[dict], fps: float = 130.0) -> dict:
+def calibration_summary(flows: list[dict], fps: float = 130.0, events=None) -> dict:
     """Mean mass (m_L) with standard error, rate = sum(mass)/sum(clogging time) (m_L/s), pause share.
 
-    The clogging time of a flow is from its first to its last exit (pauses included).
+    The clogging time of a flow is from its first to its last exit (pauses included).  With
+    ``events`` (the segmented event table of the same flows, :func:`hopperflow.dem.labels.engine_events`)
+    the pause share and the mean pause count are the segmentation's, as a laboratory measures them;
+    without, the engine's exit-gap count (``engine_pause_share`` always is).
 
     Examples
     --------
@@ -44,7 +47,7 @@ def calibration_summary(flows: list[dict], fps: float = 130.0) -> dict:
     m = np.array([f["mass"] for f in started], float)
     T = np.array([(f["last_exit_frame"] - f["first_exit_frame"]) / fps for f in started], float)
     n = len(started)
-    return {
+    out = {
         "n_flows": len(flows),
         "n_started": n,
         "n_no_start": len(flows) - n,
@@ -56,12 +59,32 @@ def calibration_summary(flows: list[dict], fps: float = 130.0) -> dict:
         "pause_share": float(np.mean([f["n_pauses"] > 0 for f in started])) if n else float("nan"),
         "mean_pauses": float(np.mean([f["n_pauses"] for f in started])) if n else float("nan"),
     }
+    out["engine_pause_share"] = out["pause_share"]
+    if events is not None and len(events):
+        from ..events import event_definition
+
+        ids = {f["flow_id"] for f in started if "flow_id" in f}
+        ev = events[events["flow_id"].isin(ids)] if ids else events
+        n_p = (ev.groupby("flow_id").size() - 1) // 2
+        out["pause_share"] = float((n_p > 0).mean())
+        out["mean_pauses"] = float(n_p.mean())
+        d = event_definition(events)
+        out["event_definition"] = None if d is None else d.as_dict()
+    return out
 
 
-def run_calibration(cfg: DEMConfig, *, n_flows: int, seed: int, echo=print) -> dict:
-    """Run ``n_flows`` flows in memory and return :func:`calibration_summary` plus CPU cost."""
+def run_calibration(cfg: DEMConfig, *, n_flows: int, seed: int, echo=print, segmentation=None) -> dict:
+    """Run ``n_flows`` flows in memory and return :func:`calibration_summary` plus CPU cost; the
+    pause share is that of ``segmentation`` (default ``Segmentation()``) on the engine's M(t)."""
+    import pandas as pd
+
+    from ..segmentation import Segmentation
+    from .labels import engine_events, mass_from_truth
+
+    segmentation = Segmentation(fps=cfg.protocol.fps) if segmentation is None else segmentation
     h = VirtualHopper(cfg, np.random.default_rng(np.random.SeedSequence(seed)))
     flows = []
+    truths = []
     cpu = 0.0
     sim = 0.0
     try:
@@ -72,12 +95,19 @@ def run_calibration(cfg: DEMConfig, *, n_flows: int, seed: int, echo=print) -> d
             cpu += time.process_time() - t
             sim += r.summary["n_frames"] / cfg.protocol.fps
             flows.append(r.summary)
+            truths.append(r.truth)
             if echo:
                 echo(json.dumps({k: r.summary[k] for k in ("flow_id", "status", "mass", "n_exits", "n_pauses",
                                                            "n_pulses", "first_exit_frame", "last_exit_frame")}))
     finally:
         h.close()
-    s = calibration_summary(flows, cfg.protocol.fps)
+    started = [f for f in flows if f["status"] != "no_start"]
+    events = None
+    if started:
+        truth = pd.concat(truths, ignore_index=True)
+        n_frames = pd.Series({f["flow_id"]: f["n_frames"] for f in started})
+        events = engine_events(mass_from_truth(truth, n_frames), segmentation)
+    s = calibration_summary(flows, cfg.protocol.fps, events=events)
     s["cpu_per_sim_s"] = cpu / sim if sim else float("nan")
     return s
 

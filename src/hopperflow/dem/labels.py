@@ -14,7 +14,7 @@ import pandas as pd
 from ..errors import SchemaError
 from ..segmentation import Segmentation
 
-__all__ = ["label_stops", "mass_from_truth"]
+__all__ = ["label_stops", "mass_from_truth", "engine_events"]
 
 #: A snapshot taken this many frames before the segmented stop's start still belongs to it: the
 #: five-frame slope sees the last exit up to two frames late, and the engine's snapshot lag is
@@ -52,6 +52,46 @@ def mass_from_truth(truth: pd.DataFrame, n_frames: pd.Series) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame({"flow_id": [], "frame": [], "mass": []})
 
 
+def engine_events(mass: pd.DataFrame, segmentation: Segmentation | None = None) -> pd.DataFrame:
+    """The event table of the engine's M(t), segmented as a laboratory's.
+
+    The engine ends a flow's record when its own clog rule fires (no exit for
+    ``protocol.complete_after``); the five-frame slope then lacks the last two frames of the quiet
+    time.  The grains are at rest, so each record is extended by its last mass for ``end_quiet``
+    before it is segmented.
+
+    Parameters
+    ----------
+    mass : pandas.DataFrame
+        ``flow_id, frame, mass`` (m_L).
+    segmentation : Segmentation, optional
+        The event definition (default ``Segmentation()``).
+
+    Returns
+    -------
+    pandas.DataFrame
+        The event table (its ``attrs`` record the segmentation).
+
+    Examples
+    --------
+    >>> w = np.r_[np.full(130, 60.0), np.zeros(30)]
+    >>> m = pd.DataFrame({"flow_id": 0, "frame": np.arange(160), "mass": np.r_[0.0, np.cumsum(w)[:-1] / 130]})
+    >>> engine_events(m)["kind"].tolist(), bool(engine_events(m)["censored"].any())
+    (['flow'], False)
+    """
+    from ..events import segment
+
+    seg = Segmentation() if segmentation is None else segmentation
+    m = mass[["flow_id", "frame", "mass"]].sort_values(["flow_id", "frame"], kind="stable")
+    last = m.groupby("flow_id", sort=True).last()
+    pad_n = seg.frames_end_quiet
+    pad = pd.DataFrame({"flow_id": np.repeat(last.index.to_numpy(), pad_n),
+                        "frame": (last["frame"].to_numpy()[:, None] + np.arange(1, pad_n + 1)[None, :]).ravel(),
+                        "mass": np.repeat(last["mass"].to_numpy(float), pad_n)})
+    m = pd.concat([m, pad], ignore_index=True).sort_values(["flow_id", "frame"], kind="stable")
+    return segment(m, seg, source="mass series")
+
+
 def label_stops(snapshots: pd.DataFrame, mass: pd.DataFrame, segmentation: Segmentation | None = None) -> pd.DataFrame:
     """Label stop snapshots 'pause' or 'clog' by the segmentation of the mass series.
 
@@ -80,7 +120,7 @@ def label_stops(snapshots: pd.DataFrame, mass: pd.DataFrame, segmentation: Segme
     SchemaError
         If a column is missing.
     """
-    from ..events import segment, with_event_definition
+    from ..events import with_event_definition
 
     seg = Segmentation() if segmentation is None else segmentation
     for col in ("event_id", "flow_id", "frame"):
@@ -89,17 +129,7 @@ def label_stops(snapshots: pd.DataFrame, mass: pd.DataFrame, segmentation: Segme
     for col in ("flow_id", "frame", "mass"):
         if col not in mass.columns:
             raise SchemaError(f"mass series: missing column {col!r}")
-    # The engine ends a flow's record when its own clog rule fires (no exit for complete_after);
-    # the five-frame slope then lacks the last two frames of the quiet time.  The grains are at
-    # rest, so the record is extended by its last value for the segmentation's quiet time.
-    m = mass[["flow_id", "frame", "mass"]].sort_values(["flow_id", "frame"], kind="stable")
-    last = m.groupby("flow_id", sort=True).last()
-    pad_n = seg.frames_end_quiet
-    pad = pd.DataFrame({"flow_id": np.repeat(last.index.to_numpy(), pad_n),
-                        "frame": (last["frame"].to_numpy()[:, None] + np.arange(1, pad_n + 1)[None, :]).ravel(),
-                        "mass": np.repeat(last["mass"].to_numpy(float), pad_n)})
-    m = pd.concat([m, pad], ignore_index=True).sort_values(["flow_id", "frame"], kind="stable")
-    ev = segment(m, seg, source="mass series")
+    ev = engine_events(mass, seg)
     fps = seg.fps
     intervals: dict[int, list] = {}
     for fid, g in ev.groupby("flow_id", sort=False):
