@@ -106,7 +106,7 @@ def test_resume_gives_the_same_tracks(short, tmp_path, monkeypatch):
     def boom(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(T, "_link_and_write", boom)
+    monkeypatch.setattr(T, "_classify_and_write", boom)
     with pytest.raises(KeyboardInterrupt):
         track(path, info, out, processes=1, chunk_frames=20, frames=(0, 40))
     assert not out.exists() and len(list(parts_dir(out).glob("features_*.parquet"))) == 2
@@ -117,7 +117,7 @@ def test_resume_gives_the_same_tracks(short, tmp_path, monkeypatch):
     assert fresh.resumed_chunks == 0
     pd.testing.assert_frame_equal(pd.read_parquet(out), pd.read_parquet(tmp_path / "u.parquet"))
     # a parts folder of other settings is refused
-    monkeypatch.setattr(T, "_link_and_write", boom)
+    monkeypatch.setattr(T, "_classify_and_write", boom)
     with pytest.raises(KeyboardInterrupt):
         track(path, info, out, processes=1, chunk_frames=20, frames=(0, 20))
     monkeypatch.undo()

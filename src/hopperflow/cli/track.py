@@ -51,7 +51,8 @@ def _frames(text):
 @click.option("--search-range", type=float, default=None, help="Linking search range (mm; default 0.45 d_min).")
 @click.option("--memory", type=int, default=3, show_default=True, help="Frames a grain may be missed and keep its id.")
 @click.option("--processes", type=int, default=None, help="Worker processes (default: the CPUs, at most 8).")
-@click.option("--chunk-frames", type=int, default=200, show_default=True, help="Frames per resumable chunk.")
+@click.option("--chunk-frames", type=int, default=None,
+              help="Frames per resumable chunk (default a sixteenth of the frames, 10 to 200).")
 @click.option("--keep-parts", is_flag=True, help="Keep the folder of located features.")
 @click.option("--json", "as_json", is_flag=True, help="Print the run report as JSON.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")

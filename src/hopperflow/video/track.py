@@ -140,7 +140,7 @@ def track_video(video, out, *, pixel_scale: float, diameters=(6.0, 7.4, 8.6), fp
                 roi=None, outlet_center=None, outlet_width: float | None = None, margin: float | None = None,
                 below: float | None = None, frames: tuple[int, int] | None = None,
                 search_range: float | None = None, memory: int = 3, processes: int | None = None,
-                chunk_frames: int = 200, smoothing: float = 1.0, threshold: float | None = None,
+                chunk_frames: int | None = None, smoothing: float = 1.0, threshold: float | None = None,
                 progress: bool = False, keep_parts: bool = False) -> TrackResult:
     """Track a video of disks into a tracks table (Parquet or CSV) in mm with a diameter per row.
 
@@ -171,8 +171,9 @@ def track_video(video, out, *, pixel_scale: float, diameters=(6.0, 7.4, 8.6), fp
         Frames a grain may be missed and still keep its id.
     processes : int, optional
         Worker processes for locating (default: the CPUs available, at most 8; 1: no workers).
-    chunk_frames : int
-        Frames per chunk (the unit of work and of resumption).
+    chunk_frames : int, optional
+        Frames per chunk (the unit of work and of resumption); default a sixteenth of the frames,
+        between 10 and 200.
     smoothing, threshold
         Locating settings (see :class:`hopperflow.video.locate.LocateSettings`).
     progress : bool
@@ -199,7 +200,8 @@ def track_video(video, out, *, pixel_scale: float, diameters=(6.0, 7.4, 8.6), fp
         raise ParameterError("parameter 'diameters' needs at least one diameter")
     if int(memory) != memory or memory < 0:
         raise ParameterError(f"parameter 'memory' must be a non-negative integer, got {memory!r}")
-    if int(chunk_frames) != chunk_frames or chunk_frames < 1:
+    chunk_frames = 0 if chunk_frames is None else chunk_frames        # 0: chosen below from the frames
+    if chunk_frames != 0 and (int(chunk_frames) != chunk_frames or chunk_frames < 1):
         raise ParameterError(f"parameter 'chunk_frames' must be a positive integer, got {chunk_frames!r}")
     search_range = 0.45 * d[0] if search_range is None else real("search_range", search_range, positive=True)
     src = open_video(video)
@@ -207,6 +209,8 @@ def track_video(video, out, *, pixel_scale: float, diameters=(6.0, 7.4, 8.6), fp
     a, b = (0, n_all) if frames is None else (max(0, int(frames[0])), min(n_all, int(frames[1])))
     if b <= a:
         raise ParameterError(f"parameter 'frames' selects no frame of the {n_all} in {video}")
+    if chunk_frames == 0:
+        chunk_frames = max(10, min(200, math.ceil((b - a) / 16)))
     margin = 3.0 * d[-1] if margin is None else real("margin", margin)
     if roi is not None:
         x0, y0, x1, y1 = (float(v) for v in roi)
@@ -256,8 +260,10 @@ def track_video(video, out, *, pixel_scale: float, diameters=(6.0, 7.4, 8.6), fp
     todo = [(c, e) for c, e in chunks if not name(c).exists()]
     resumed = len(chunks) - len(todo)
     n_proc = _processes(processes)
+    # stages 1 and 3 together: workers locate chunks, this process links them in order as they come
+    linker = _StreamLinker(s, search_range, memory, pdir)
     try:
-        _run_chunks(src, todo, roi_px, settings, n_proc, name, progress)
+        _run_chunks(src, chunks, todo, roi_px, settings, n_proc, name, progress, linker)
     except BaseException:
         if created and not any(pdir.glob("features_*.parquet")):
             shutil.rmtree(pdir, ignore_errors=True)
@@ -275,15 +281,14 @@ def track_video(video, out, *, pixel_scale: float, diameters=(6.0, 7.4, 8.6), fp
     clf = SizeClassifier.fit(sz, diameters=d)
     t_class = time.perf_counter()
 
-    # stage 3: link (streamed), stage 4: one class per track, written atomically
-    n_rows, n_tracks, counters = _link_and_write(chunks, name, clf, s, search_range, memory, out, progress,
-                                                 n_frames=b - a)
+    # stage 4: one class per track, written atomically
+    n_rows, n_tracks, counters = _classify_and_write(linker.files, clf, out, memory)
     t_link = time.perf_counter()
     if not keep_parts:
         shutil.rmtree(pdir, ignore_errors=True)
-    timings = {"probe_s": t_probe - t_start, "locate_s": t_locate - t_probe, "classify_s": t_class - t_locate,
-               "link_s": t_link - t_class, "total_s": t_link - t_start, "processes": n_proc,
-               "fps": (b - a) / max(t_link - t_start, 1e-9)}
+    timings = {"probe_s": t_probe - t_start, "locate_link_s": t_locate - t_probe, "link_cpu_s": linker.cpu_s,
+               "classify_s": t_class - t_locate, "write_s": t_link - t_class, "total_s": t_link - t_start,
+               "processes": n_proc, "fps": (b - a) / max(t_link - t_start, 1e-9)}
     return TrackResult(path=out, n_frames=b - a, n_rows=n_rows, n_tracks=n_tracks, roi=tuple(roi_px),
                        classes=clf.to_dict(), counters=counters, timings=timings, resumed_chunks=resumed)
 
@@ -306,15 +311,28 @@ def _bar(on, total, desc):
     return _progress(on, total, desc)
 
 
-def _run_chunks(src, todo, roi_px, settings, n_proc, name, progress):
-    total = sum(e - c for c, e in todo)
-    with _bar(progress, total, "locate") as bar:
+def _run_chunks(src, chunks, todo, roi_px, settings, n_proc, name, progress, linker):
+    """Locate the chunks in ``todo`` (in workers when there are several), link all chunks in order."""
+    total = sum(e - c for c, e in chunks)
+    nxt = 0
+
+    def feed(bar):
+        nonlocal nxt
+        while nxt < len(chunks) and name(chunks[nxt][0]).exists():
+            c, e = chunks[nxt]
+            linker.feed(pd.read_parquet(name(c)), c, e)
+            bar.update(e - c)
+            nxt += 1
+
+    with _bar(progress, total, "track") as bar:
+        feed(bar)
         if n_proc == 1 or len(todo) <= 1:
             for c, e in todo:
                 _write_parquet_atomic(_locate_chunk(src, c, e, roi_px, settings), name(c))
-                bar.update(e - c)
+                feed(bar)
             return
         import multiprocessing as mp
+        from concurrent.futures import FIRST_COMPLETED, wait
 
         # fork where there is one (no __main__ guard needed in a caller's script), spawn elsewhere
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
@@ -325,89 +343,129 @@ def _run_chunks(src, todo, roi_px, settings, n_proc, name, progress):
                 pending[pool.submit(_locate_chunk, src, c, e, roi_px, settings)] = (c, e)
                 if len(pending) >= 2 * n_proc:
                     break
-            from concurrent.futures import FIRST_COMPLETED, wait
-
             while pending:
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
                     c, e = pending.pop(fut)
                     _write_parquet_atomic(fut.result(), name(c))
-                    bar.update(e - c)
-                    nxt = next(it, None)
-                    if nxt is not None:
-                        pending[pool.submit(_locate_chunk, src, nxt[0], nxt[1], roi_px, settings)] = nxt
+                    nxt_chunk = next(it, None)
+                    if nxt_chunk is not None:
+                        pending[pool.submit(_locate_chunk, src, nxt_chunk[0], nxt_chunk[1], roi_px, settings)] = nxt_chunk
+                feed(bar)
+        feed(bar)
 
 
-def _frames_of(chunks, name, clf, s):
-    """Per-frame feature tables in mm with class log-probabilities, chunk file by chunk file."""
+class _VelocityPredictor:
+    """Each track's own last velocity (trackpy's predictor interface): a grain is looked for where its
+    velocity takes it, so grains that accelerate through the outlet stay linked.  A new track has no
+    velocity yet and is looked for where it was."""
+
+    def __init__(self):
+        self.pos: dict = {}
+        self.t: dict = {}
+        self.v: dict = {}
+
+    def __call__(self, t1, particles):
+        out = []
+        for p in particles:
+            v = self.v.get(p.track.id)
+            out.append(p.pos if v is None else p.pos + v * (t1 - p.t))
+        return out
+
+    def observe(self, t, ids, coords) -> None:
+        pos, tt, vel = self.pos, self.t, self.v
+        for i, c in zip(ids, coords):
+            lt = tt.get(i)
+            if lt is not None:
+                vel[i] = (c - pos[i]) / (t - lt)
+            pos[i] = c
+            tt[i] = t
+
+    def forget_before(self, t) -> None:
+        """Drop tracks last seen before frame t (they cannot be linked any more)."""
+        old = [i for i, lt in self.t.items() if lt < t]
+        for i in old:
+            self.t.pop(i, None)
+            self.pos.pop(i, None)
+            self.v.pop(i, None)
+
+
+class _StreamLinker:
+    """trackpy's linker (``link_iter``) fed chunk by chunk, frame by frame; linked chunks go to files."""
+
+    def __init__(self, s, search_range, memory, pdir):
+        import collections
+
+        import trackpy as tp
+
+        tp.quiet()
+        self.s = s
+        self.pdir = pdir
+        self.pred = _VelocityPredictor()
+        self.queue = collections.deque()
+        self._tp = tp
+        self._gen = None
+        self.search_range = search_range
+        self.memory = memory
+        self.files: list[Path] = []
+        self.cpu_s = 0.0
+
+    def _frames(self):
+        while self.queue:
+            yield self.queue.popleft()
+
+    def feed(self, f: pd.DataFrame, c: int, e: int) -> None:
+        t0 = time.process_time()
+        f = f.sort_values("frame", kind="stable").reset_index(drop=True)
+        f["x"] = f["x"] * self.s
+        f["y"] = f["y"] * self.s
+        f["size"] = f["size"] * self.s
+        fr = f["frame"].to_numpy()
+        xy = f[["x", "y"]].to_numpy()
+        pid = np.full(len(f), -1, dtype=np.int64)
+        bounds = np.searchsorted(fr, np.arange(c, e + 1))
+        for k in range(e - c):
+            lo, hi = bounds[k], bounds[k + 1]
+            if hi == lo:
+                continue
+            self.queue.append((c + k, xy[lo:hi]))
+            if self._gen is None:
+                self._gen = self._tp.link_iter(self._frames(), self.search_range, memory=self.memory,
+                                               predictor=self.pred, adaptive_stop=0.1 * self.search_range,
+                                               adaptive_step=0.9)
+            t, labels = next(self._gen)
+            labels = np.asarray(labels, dtype=np.int64)
+            self.pred.observe(t, labels, xy[lo:hi])
+            pid[lo:hi] = labels
+        self.pred.forget_before(e - self.memory - 2)
+        f["particle"] = pid
+        f = f.drop(columns=[col for col in ("dt_radius", "area") if col in f.columns])
+        p = self.pdir / f"linked_{c:010d}.parquet"
+        _write_parquet_atomic(f, p)
+        self.files.append(p)
+        self.cpu_s += time.process_time() - t0
+
+
+def _classify_and_write(files, clf, out, memory):
+    """Give each track the class its frames vote for and write the tracks file atomically."""
     k = len(clf.diameters)
-    for c, e in chunks:
-        f = pd.read_parquet(name(c))
-        f["x"] = f["x"] * s
-        f["y"] = f["y"] * s
-        f["size"] = f["size"] * s
-        lp = clf.log_proba(f["size"].to_numpy()) if len(f) else np.zeros((0, k))
-        for j in range(k):
-            f[f"lp{j}"] = np.maximum(lp[:, j], VOTE_FLOOR)
-        f = f.drop(columns=["dt_radius", "area"])
-        by = dict(tuple(f.groupby("frame", sort=True))) if len(f) else {}
-        for fr in range(c, e):
-            g = by.get(fr)
-            yield fr, (g if g is not None else f.iloc[0:0])
-
-
-def _link_and_write(chunks, name, clf, s, search_range, memory, out, progress, *, n_frames):
-    import trackpy as tp
-
-    tp.quiet()
-    k = len(clf.diameters)
-    pdir = name(chunks[0][0]).parent
-    pred = tp.predict.NearestVelocityPredict()
-    buf = []
-    linked_files = []
-    nonempty = (g for _, g in _frames_of(chunks, name, clf, s) if len(g))
     lpc = [f"lp{j}" for j in range(k)]
     vote_parts = []
-
-    def flush():
-        nonlocal buf
-        if buf:
-            df = pd.concat(buf, ignore_index=True)
-            p = pdir / f"linked_{len(linked_files):06d}.parquet"
-            _write_parquet_atomic(df, p)
-            linked_files.append(p)
-            w = np.where(df["edge"].to_numpy(), 0.2, 1.0)[:, None]
-            vote_parts.append(pd.DataFrame(df[lpc].to_numpy() * w, columns=lpc).groupby(df["particle"].to_numpy()).sum())
-            buf = []
-
-    import warnings
-
-    with _bar(progress, n_frames, "link") as bar, warnings.catch_warnings():
-        # trackpy 0.7 calls DataFrame.join with keywords pandas deprecates; not ours to fix
-        warnings.filterwarnings("ignore", message=".*lsuffix.*", module="trackpy")
-        n_buf = 0
-        for g in pred.link_df_iter(nonempty, search_range, memory=memory, adaptive_stop=0.1 * search_range,
-                                   adaptive_step=0.9, pos_columns=["x", "y"]):
-            buf.append(g)
-            n_buf += len(g)
-            bar.update(1)
-            if n_buf > 500_000:
-                flush()
-                n_buf = 0
-        flush()
+    for p in files:
+        f = pd.read_parquet(p, columns=["particle", "size", "edge"])
+        lp = np.maximum(clf.log_proba(f["size"].to_numpy()), VOTE_FLOOR) if len(f) else np.zeros((0, k))
+        w = np.where(f["edge"].to_numpy(), 0.2, 1.0)[:, None]            # a cut-off disk votes less
+        vote_parts.append(pd.DataFrame(lp * w, columns=lpc).groupby(f["particle"].to_numpy()).sum())
     V = pd.concat(vote_parts).groupby(level=0).sum() if vote_parts else pd.DataFrame(columns=lpc, dtype=float)
     pids = V.index.to_numpy()
     Vm = V.to_numpy(dtype=float)
     cls = Vm.argmax(axis=1) if len(pids) else np.zeros(0, dtype=int)
     post = np.exp(Vm - Vm.max(axis=1, keepdims=True)) if len(pids) else Vm
     conf = (post[np.arange(len(pids)), cls] / post.sum(axis=1)) if len(pids) else np.zeros(0)
-    diam = np.asarray(clf.diameters)[cls]
-    lut_d = pd.Series(diam, index=pids)
+    lut_d = pd.Series(np.asarray(clf.diameters)[cls], index=pids)
     lut_c = pd.Series(conf, index=pids)
-    last = pd.Series(dtype="int64")
-    n_gap_rows = 0
-    n_gap_frames = 0
-    n_rows = 0
+    last = pd.Series(dtype="float64")
+    n_gap_rows = n_gap_frames = n_rows = 0
     cols = ["frame", "particle", "x", "y", "diameter", "confidence", "size", "brightness", "gap", "edge"]
     from ..io._atomic import atomic_path
 
@@ -415,19 +473,19 @@ def _link_and_write(chunks, name, clf, s, search_range, memory, out, progress, *
         writer = None
         header = True
         try:
-            for p in linked_files:
+            for p in files:
                 df = pd.read_parquet(p)
                 df = df.sort_values(["particle", "frame"], kind="stable")
                 pa_ = df["particle"].to_numpy()
                 prev = np.r_[-1, df["frame"].to_numpy()[:-1]].astype(np.int64)
-                first = np.r_[True, pa_[1:] != pa_[:-1]]
+                first = np.r_[True, pa_[1:] != pa_[:-1]] if len(pa_) else np.zeros(0, dtype=bool)
                 carried = last.reindex(pa_[first]).to_numpy()
                 prev[first] = np.where(np.isnan(carried), -1, carried).astype(np.int64)
                 gap = np.where(prev >= 0, df["frame"].to_numpy() - prev - 1, 0)
                 df["gap"] = gap
                 n_gap_rows += int((gap > 0).sum())
                 n_gap_frames += int(gap.sum())
-                lastf = df.groupby("particle")["frame"].max()
+                lastf = df.groupby("particle")["frame"].max().astype("float64")
                 last = pd.concat([last[~last.index.isin(lastf.index)], lastf])
                 df = df.sort_values(["frame", "particle"], kind="stable")
                 df["diameter"] = lut_d.loc[df["particle"].to_numpy()].to_numpy()
