@@ -28,6 +28,7 @@ import pandas as pd
 
 from .. import __version__
 from ..errors import ParameterError
+from ..segmentation import Segmentation
 from ..io._atomic import atomic_path
 from ._lammps import lammps_version
 from .config import DEMConfig, default_dem_config
@@ -131,6 +132,9 @@ def _meta(cfg: DEMConfig, seed: int, n_requested: int, n_done: int, lmp_version:
                       f"protocol.snapshot_lag after the last exit; outcome 'pause' if a grain leaves "
                       f"again before protocol.complete_after, else 'clog'; duration = gap (s), NaN for clogs"),
         "particle_ids": "a grain gets a new particle id each time it is put back at the top",
+        # the laboratory's definition of the events of this run's M(t); the snapshots' 'outcome' is
+        # the engine's exit-gap label, hopperflow.dem.labels.label_stops relabels them by this one
+        "event_definition": Segmentation(fps=float(cfg.protocol.fps)).as_dict(),
         "config": cfg.to_dict(),
     }
 
