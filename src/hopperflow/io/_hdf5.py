@@ -633,11 +633,6 @@ class _PandasTable(_Node):
         if ds.ndim != 1:
             raise tw.error("not one-dimensional (damaged file)")
         self.nrows = int(ds.shape[0])
-        self.encoding = _text(group, "encoding", where) or "UTF-8"
-        self.errors = _text(group, "errors", where) or "strict"
-        self.col_nan = bool(attr_value(group, "data_col_nan_rep", where, False))
-        table_nan = attr_value(group, "nan_rep", where)
-        self.table_nan = table_nan if isinstance(table_nan, str) else "nan"
         fields = list(ds.dtype.names)
         self.cols: dict = {}  # column -> (field, position in the field or None)
         order: list = []
@@ -683,11 +678,19 @@ class _PandasTable(_Node):
             return None  # refused when asked for
         return (_text(self.ds, f"{field}_dtype", tw), _text(self.ds, f"{field}_meta", tw))
 
+    def _text_settings(self):
+        """Encoding, error handler and NaN marker of text columns (read when text is read)."""
+        g, w = self.g, self.where
+        encoding = _text(g, "encoding", w) or "UTF-8"
+        errors = _text(g, "errors", w) or "strict"
+        return encoding, errors
+
     def _nan_rep(self, field):
-        if self.col_nan:
+        if bool(attr_value(self.g, "data_col_nan_rep", self.where, False)):
             v = attr_value(self.ds, f"{field}_nan_rep", self.tw)
             return v if isinstance(v, str) and v else None
-        return self.table_nan
+        v = attr_value(self.g, "nan_rep", self.where)
+        return v if isinstance(v, str) else "nan"
 
     def _categories(self, field):
         import h5py
@@ -751,7 +754,7 @@ class _PandasTable(_Node):
                     raise SchemaError(f"{self.where.source}: node {self.where.node!r}, column {c!r}: bad categories "
                                       f"({_short(str(exc))})") from None
             elif a.dtype.kind == "S":
-                a = _decode_strings(a, self.encoding, self.errors, self._nan_rep(f))
+                a = _decode_strings(a, *self._text_settings(), self._nan_rep(f))
             else:
                 a = _fix_kind(a, dtype_name)
             out[c] = a

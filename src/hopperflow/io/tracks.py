@@ -14,7 +14,8 @@ Columns with other names are mapped with ``columns={"x": "xpos", ...}`` (our nam
 HDF5 layouts understood: a single table (any key; ``FrameData`` as written by
 ``trackpy.PandasHDFStoreSingleNode``, or ``df``), and one table per frame under keys
 ``Frame_<n>`` (``trackpy.PandasHDFStore`` / ``PandasHDFStoreBig``, whose ``_Frames_Cache`` node is
-ignored).
+ignored).  HDF5 is read with h5py only (:mod:`hopperflow.io._hdf5`): nothing in the file is
+unpickled, only the track columns are read, and a pickled one among them is refused.
 
 Files larger than memory: :func:`iter_tracks` yields chunks of rows in file order (``by='frame'``)
 or whole flows (``by='flow'``, for files grouped by ``flow_id``); :func:`read_tracks` reads a
