@@ -19,7 +19,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 
@@ -84,7 +83,6 @@ def main() -> None:
     print(json.dumps({"recall": sc["recall"], "precision": sc["precision"], "rms_dS": sc["rms_dS"],
                       "class_right": sc["class_right"], "swaps_per_1000": sc["swaps_per_1000"],
                       "mass_max_abs": cm["max_abs"], "events_same": ev["same"]}))
-    del np
 
 
 if __name__ == "__main__":
