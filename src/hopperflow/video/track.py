@@ -357,8 +357,9 @@ def _run_chunks(src, chunks, todo, roi_px, settings, n_proc, name, progress, lin
 
 class _VelocityPredictor:
     """Each track's own last velocity (trackpy's predictor interface): a grain is looked for where its
-    velocity takes it, so grains that accelerate through the outlet stay linked.  A new track has no
-    velocity yet and is looked for where it was."""
+    velocity takes it, so grains that accelerate through the outlet stay linked.  A track without a
+    velocity yet (new, or just re-found) borrows the velocity of the nearest track that has one: grains
+    in a dense flow move with their neighbours."""
 
     def __init__(self):
         self.pos: dict = {}
@@ -366,11 +367,19 @@ class _VelocityPredictor:
         self.v: dict = {}
 
     def __call__(self, t1, particles):
-        out = []
-        for p in particles:
-            v = self.v.get(p.track.id)
-            out.append(p.pos if v is None else p.pos + v * (t1 - p.t))
-        return out
+        from scipy.spatial import cKDTree
+
+        pos = np.array([p.pos for p in particles], dtype=float).reshape(len(particles), -1)
+        dt = np.array([t1 - p.t for p in particles], dtype=float)
+        vel = [self.v.get(p.track.id) for p in particles]
+        known = np.array([v is not None for v in vel], dtype=bool)
+        v = np.zeros_like(pos)
+        if known.any():
+            v[known] = np.array([vel[i] for i in np.flatnonzero(known)])
+            if not known.all():
+                _, j = cKDTree(pos[known]).query(pos[~known])
+                v[~known] = v[known][np.atleast_1d(j)]
+        return list(pos + v * dt[:, None])
 
     def observe(self, t, ids, coords) -> None:
         pos, tt, vel = self.pos, self.t, self.v
