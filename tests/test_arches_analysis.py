@@ -252,3 +252,28 @@ def test_duration_correlation(labelled):
     t = table.copy()
     t["pause_duration"] = np.where(t["outcome"] == "pause", t["width"] - t["width"].min(), np.nan)
     assert duration_correlation(t, features=["width"])["rho"].iloc[0] == pytest.approx(1.0)
+
+
+def test_paper_comparison_signs_and_verdicts(labelled):
+    from hopperflow.arches import PAPER_SIGNS, find_arches, paper_comparison
+
+    table, _ = labelled
+    rows = paper_comparison(table).set_index("measure")
+    assert set(rows.index) <= set(PAPER_SIGNS) and {"width", "height", "angle_min", "angle_std"} <= set(rows.index)
+    for m, r in rows.iterrows():
+        assert r["ci_lo"] <= r["difference"] <= r["ci_hi"]
+        if r["ci_lo"] > 0:
+            assert r["verdict"] == ("agree" if r["paper_sign"] > 0 else "disagree")
+        elif r["ci_hi"] < 0:
+            assert r["verdict"] == ("agree" if r["paper_sign"] < 0 else "disagree")
+        else:
+            assert r["verdict"] == "unresolved"
+    # swapping the labels flips every difference and every resolved verdict
+    # the synthetic pauses are built wider and more irregular, as the paper's (PAUSE_CLASS)
+    assert rows.loc["width", "verdict"] == "agree" and rows.loc["angle_std", "verdict"] == "agree"
+    flipped = table.assign(outcome=table["outcome"].map({"pause": "clog", "clog": "pause"}))
+    rf = paper_comparison(flipped).set_index("measure")
+    assert np.allclose(rf["difference"], -rows["difference"])
+    for m in rows.index:
+        if rows.loc[m, "verdict"] != "unresolved":
+            assert rf.loc[m, "verdict"] != rows.loc[m, "verdict"]

@@ -120,7 +120,7 @@ figcaption { font-size: 0.9em; color: #444; } .meta { font-family: monospace; fo
 
 
 def write_report(path, *, title: str, results: dict, figures: list[ReportFigure], params: dict,
-                 seed, settings: dict, notes: list[str] = ()) -> Path:
+                 seed, settings: dict, notes: list[str] = (), arch_comparison: list[dict] | None = None) -> Path:
     """Write the one-page HTML report atomically.
 
     Parameters
@@ -141,6 +141,9 @@ def write_report(path, *, title: str, results: dict, figures: list[ReportFigure]
         Run settings (flows, frame rate, quick mode, timings).
     notes : list of str
         Remarks shown under the results table (derivation notes, skipped stages).
+    arch_comparison : list of dict, optional
+        Rows of :func:`hopperflow.arches.paper_comparison` (measure, paper, difference, ci_lo,
+        ci_hi, verdict), shown as a table beside the arch figures.
     """
     rows = []
     for key, rec in results.items():
@@ -151,7 +154,8 @@ def write_report(path, *, title: str, results: dict, figures: list[ReportFigure]
             cls = "agree" if ci[0] <= ref <= ci[1] else "disagree"
         rows.append(
             f"<tr><td class='key'>{html.escape(key)}</td><td>{_fmt(paper)}</td><td class='{cls}'>{_fmt(this)}</td>"
-            f"<td>{_fmt(ci[0])} &ndash; {_fmt(ci[1])}</td><td>{html.escape(rec.get('unit', ''))}</td>"
+            f"<td>{_fmt(ci[0])} &ndash; {_fmt(ci[1])}</td><td>{_fmt(rec.get('corrected'))}</td>"
+            f"<td>{html.escape(rec.get('unit', ''))}</td>"
             f"<td class='note' style='text-align:left'>{html.escape(rec.get('note', ''))}</td></tr>"
         )
     figs = []
@@ -166,6 +170,19 @@ def write_report(path, *, title: str, results: dict, figures: list[ReportFigure]
     srow = "".join(f"<tr><td class='key'>{html.escape(str(k))}</td><td>{_fmt(v)}</td></tr>" for k, v in settings.items())
     vrow = "".join(f"<tr><td class='key'>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>" for k, v in versions().items())
     note_html = "".join(f"<li>{html.escape(n)}</li>" for n in notes)
+    arch_html = ""
+    if arch_comparison:
+        arows = "".join(
+            f"<tr><td class='key'>{html.escape(r['measure'])}</td><td class='note' style='text-align:left'>"
+            f"{html.escape(r['paper'])}</td><td class='{'agree' if r['verdict'] == 'agree' else 'disagree'}'>"
+            f"{_fmt(r['difference'])}</td><td>{_fmt(r['ci_lo'])} &ndash; {_fmt(r['ci_hi'])}</td>"
+            f"<td>{html.escape(r['verdict'])}</td></tr>" for r in arch_comparison)
+        arch_html = ("<h2>Arches: pauses against clogs, the paper's signs and this run's</h2>"
+                     "<table><thead><tr><th class='key'>measure</th><th class='key'>the paper</th>"
+                     "<th>clog minus pause</th><th>95% interval</th><th>verdict</th></tr></thead>"
+                     f"<tbody>{arows}</tbody></table><p class='note'>Green: the interval excludes zero on the "
+                     "paper's side; orange: it does not (unresolved or the opposite sign). Widths and heights "
+                     "in mm, angles in degrees, sizes (area covered by arch grains) in D^2.</p>")
     page = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
 <style>{_STYLE}</style></head><body>
@@ -173,10 +190,14 @@ def write_report(path, *, title: str, results: dict, figures: list[ReportFigure]
 <p class="note">Hathcock, Dillavou, Hanlan, Durian &amp; Tu, <em>Stochastic dynamics of granular hopper flows:
 a configurational mode controls the stability of clogs</em>, reproduced with hopperflow. Seed {html.escape(str(seed))}.</p>
 <h2>The paper's numbers and this run's</h2>
-<table><thead><tr><th class="key">quantity</th><th>paper</th><th>this run</th><th>95% interval</th><th>unit</th><th class="key">note</th></tr></thead>
+<table><thead><tr><th class="key">quantity</th><th>paper</th><th>this run</th><th>95% interval</th><th>corrected</th><th>unit</th><th class="key">note</th></tr></thead>
 <tbody>{''.join(rows)}</tbody></table>
-<p class="note">Green: the paper's value lies inside this run's 95% interval; orange: it does not.</p>
+<p class="note">Green: the paper's value lies inside this run's 95% interval; orange: it does not. "This run" is
+what the laboratory's segmentation measures, the quantity the paper's printed values are to be compared with;
+"corrected" is the four-state parameter behind it, corrected for the pauses and restarts the segmentation
+cannot see (docs/fourstate.md).</p>
 <ul class="note">{note_html}</ul>
+{arch_html}
 <h2>Figures</h2>
 {''.join(figs)}
 <h2>Parameters</h2><table class="meta"><tbody>{prow}</tbody></table>

@@ -221,7 +221,7 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     timings["simulate"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     events, w_main, x_main = pipeline_on_series(main_series, segmentation=segmentation, progress=progress)
-    stats = flow_statistics(events, by=None)
+    stats = flow_statistics(events, by=None, segmentation=segmentation)
     stats = stats[0] if isinstance(stats, list) else stats
     timings["pipeline"] = time.perf_counter() - t0
     if not events.drop(columns=[c for c in events.columns if c not in sim.events.columns]).reset_index(drop=True).equals(
@@ -234,6 +234,26 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
         row = summ.loc[key]
         results[key] = {"paper": PAPER_VALUES[key], "this_run": float(row.estimate),
                         "ci": [float(row.ci_lo), float(row.ci_hi)]}
+    # the four-state parameters behind the segmented estimates, corrected for what the segmentation
+    # hides (short pauses, small restarts; docs/fourstate.md, "Detection limits")
+    corr = stats.corrected.summary() if stats.corrected is not None else None
+    if corr is None:
+        notes.append(f"corrected four-state fit not available: {stats.corrected_error}")
+    outside = []
+    for key in ("p", "mean_pauses", "tau_f", "tau_p", "m_f", "mean_mass", "tau_plus", "tau_minus", "c"):
+        results[key]["compare_paper_with"] = "this_run"
+        if corr is not None and key in corr.index:
+            row = corr.loc[key]
+            results[key]["corrected"] = float(row.estimate)
+            results[key]["corrected_ci"] = [float(row.ci_lo), float(row.ci_hi)]
+            if not row.ci_lo <= results[key]["this_run"] <= row.ci_hi:
+                outside.append(f"{key} {results[key]['this_run']:.4g} vs {float(row.estimate):.4g}")
+    if outside:
+        notes.append("segmented and corrected four-state estimates differ (" + "; ".join(outside) + "). The paper's "
+                     "printed values are segmented estimates (its thresholds are not stated): compare them with "
+                     f"this_run (segmented, {segmentation.name}); 'corrected' are the four-state parameters behind "
+                     "them, independent of min_pause but, for the Langevin model, not of min_flow_mass "
+                     "(docs/fourstate.md, Detection limits)")
     results["frac_paused"] = {"paper": PAPER_VALUES["frac_paused"], "this_run": float(stats.share_paused["value"]),
                               "ci": [float(v) for v in stats.share_paused["ci"]]}
     results["frac_one_pause"] = {"paper": PAPER_VALUES["frac_one_pause"],
@@ -314,7 +334,7 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
 
     # 4: arches -----------------------------------------------------------------------------------
     t0 = time.perf_counter()
-    arch_figs, arch_summary = _arches_stage(notes, progress, segmentation)
+    arch_figs, arch_summary, arch_rows = _arches_stage(notes, progress, segmentation)
     timings["arches"] = time.perf_counter() - t0
 
     # 5: figures and report -----------------------------------------------------------------------
@@ -350,14 +370,15 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
                 "censored flows": int(sim.n_censored), **{f"time {k} (s)": round(v, 1) for k, v in timings.items()}}
     if arch_summary:
         settings.update(arch_summary)
-    record = {**results, "prediction_check": checks, "backflow": backflow,
+    record = {**results, "prediction_check": checks, "backflow": backflow, "arches_vs_paper": arch_rows,
               "event_definition": {**segmentation.as_dict(), "name": segmentation.name},
               "_meta": {"seed": seed, "flows": flows, "quick": quick, "preset": PRESET,
                         "params": params.to_dict(), "timings_s": timings}}
     write_results_json(record, out / "results.json")
     write_report(out / "report.html", title="hopperflow: reproduction of Hathcock et al.", results=results,
                  figures=figures, params={k: v for k, v in params.to_dict().items() if k != "psi"} | {
-                     "psi": params.psi, "delta_tilde": params.delta_tilde}, seed=seed, settings=settings, notes=notes)
+                     "psi": params.psi, "delta_tilde": params.delta_tilde}, seed=seed, settings=settings, notes=notes,
+                 arch_comparison=arch_rows)
     timings["report"] = time.perf_counter() - t0
     return ReproduceResult(out=out, results=results, timings=timings)
 
@@ -379,7 +400,7 @@ def _arches_stage(notes: list, progress: bool, segmentation=None):
         sample = load_dem_sample()
     except (FileNotFoundError, OSError, ImportError, KeyError) as exc:
         notes.append(f"arch analysis skipped: no virtual-hopper sample in the package ({type(exc).__name__})")
-        return [], {}
+        return [], {}, []
     from .arches import find_arches
     from .arches.classify import evaluate_classifiers
     from .arches.geometry import Outlet
@@ -402,7 +423,14 @@ def _arches_stage(notes: list, progress: bool, segmentation=None):
     figs = []
     if ok["outcome"].nunique() < 2:
         notes.append("arch analysis: the sample lacks pauses or clogs with a detected arch")
-        return figs, summary
+        return figs, summary, []
+    from .arches import paper_comparison
+
+    rows = paper_comparison(ok).to_dict("records")
+    off = [r["measure"] for r in rows if r["verdict"] != "agree"]
+    if off:
+        notes.append("arch analysis: the virtual hopper's stops do not reproduce the paper's pause-vs-clog "
+                     f"difference in {', '.join(off)} (table 'Arches'; docs/dem.md)")
     panels = fig4(arches, unit="mm")
     for key, title in (("fig4b", "Fig. 4(b): arch density, clog minus pause"),
                        ("fig4c", "Fig. 4(c): minimum arch angle and angle spread"),
@@ -420,4 +448,4 @@ def _arches_stage(notes: list, progress: bool, segmentation=None):
             import sys
 
             print("note: arch classifier skipped; install hopperflow[ml] (scikit-learn) for it", file=sys.stderr)
-    return figs, summary
+    return figs, summary, rows

@@ -16,7 +16,8 @@ See ``docs/arches.md`` for the definitions.  The main entry points:
 from __future__ import annotations
 
 from .classify import DEFAULT_FEATURES, ClassifierReport, ClogPredictor, evaluate_classifiers
-from .compare import FIG4_FEATURES, attach_pause_durations, compare_features, contrast_features, duration_correlation
+from .compare import (FIG4_FEATURES, PAPER_SIGNS, attach_pause_durations, compare_features, contrast_features,
+                      duration_correlation, paper_comparison)
 from .density import ArchDensityMap
 from .detect import DEFINITIONS, STATUSES, Arch, ArchFinder, find_arch, find_arch_allpairs
 from .features import FEATURE_NAMES, arch_angles, arch_features
@@ -31,6 +32,7 @@ __all__ = [
     "FEATURE_NAMES", "arch_features", "arch_angles",
     "ArchDensityMap",
     "FIG4_FEATURES", "compare_features", "contrast_features", "duration_correlation", "attach_pause_durations",
+    "PAPER_SIGNS", "paper_comparison",
     "DEFAULT_FEATURES", "ClassifierReport", "ClogPredictor", "evaluate_classifiers",
     "ArchClass", "CLOG_CLASS", "PAUSE_CLASS", "synthetic_arch", "synthetic_snapshots",
     "snapshots_from_tracks",

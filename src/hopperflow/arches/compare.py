@@ -13,7 +13,8 @@ from scipy import stats
 
 from ..errors import ParameterError, SchemaError
 
-__all__ = ["compare_features", "contrast_features", "duration_correlation", "attach_pause_durations", "FIG4_FEATURES"]
+__all__ = ["compare_features", "contrast_features", "duration_correlation", "attach_pause_durations", "FIG4_FEATURES",
+           "paper_comparison", "PAPER_SIGNS"]
 
 #: The four features of Fig. 4(c)-(d).
 FIG4_FEATURES: tuple[str, ...] = ("angle_min", "angle_std", "width", "height")
@@ -200,3 +201,68 @@ def attach_pause_durations(arches: pd.DataFrame, events: pd.DataFrame) -> pd.Dat
     fill = merged["duration"].to_numpy(float)
     out["pause_duration"] = np.where(np.isfinite(have), have, np.where(out["outcome"] == "pause", fill, np.nan))
     return out
+
+
+#: The paper's sign of clog minus pause for each measure of Fig. 4, and what the text says.  The
+#: text gives no sign for the minimum angle; an irregular arch (the paper's pauses) has a lower one.
+PAPER_SIGNS: dict[str, tuple[int, str]] = {
+    "width": (-1, "pause arches are wider"),
+    "height": (-1, "pause arches are taller"),
+    "angle_min": (+1, "pause arches are more irregular (a lower minimum angle; the text gives no sign)"),
+    "angle_std": (-1, "pause arches have a more variable shape (a larger angle spread)"),
+    "size": (-1, "pause arches are larger on average (Fig. 4b, the clog-minus-pause density)"),
+}
+
+
+def paper_comparison(arches: pd.DataFrame, *, level: float = 0.95, density=None) -> pd.DataFrame:
+    """One row per measure of Fig. 4: the paper's sign, this data's clog-minus-pause difference and
+    its interval, and whether they agree.
+
+    Parameters
+    ----------
+    arches : pandas.DataFrame
+        An arch table with outcomes (:func:`hopperflow.arches.find_arches`).
+    level : float
+        Confidence level of the intervals (normal approximation of the Welch difference).
+    density : ArchDensityMap, optional
+        The map whose grid defines the arch size (default ``ArchDensityMap()``).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``measure, paper_sign`` (-1: clog below pause), ``paper``, ``difference`` (clog minus
+        pause; mm or degrees for the features, D^2 for the size), ``ci_lo, ci_hi``, ``n_pause,
+        n_clog``, ``verdict``: 'agree' (the interval excludes 0 on the paper's side),
+        'disagree' (it excludes 0 on the other side) or 'unresolved'.
+    """
+    from scipy.stats import norm
+
+    from .density import ArchDensityMap
+
+    z = float(norm.ppf(0.5 + 0.5 * level))
+    con = contrast_features(arches, features=FIG4_FEATURES).set_index("feature")
+    dm = ArchDensityMap() if density is None else density
+    a = arches.copy()
+    rows = []
+    have_map = all(c in a.columns for c in ("arch_u", "arch_v", "arch_diameter", "outlet_width"))
+    if have_map:
+        a["size"] = dm.arch_sizes(a)
+        size = contrast_features(a, features=("size",)).set_index("feature")
+        con = pd.concat([con, size])
+    for measure, (sign, text) in PAPER_SIGNS.items():
+        if measure not in con.index:
+            continue
+        r = con.loc[measure]
+        d, se = float(r["difference"]), float(r["se"])
+        lo, hi = d - z * se, d + z * se
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            verdict = "unresolved"
+        elif (lo > 0 and sign > 0) or (hi < 0 and sign < 0):
+            verdict = "agree"
+        elif (lo > 0 and sign < 0) or (hi < 0 and sign > 0):
+            verdict = "disagree"
+        else:
+            verdict = "unresolved"
+        rows.append((measure, sign, text, d, lo, hi, int(r["n_pause"]), int(r["n_clog"]), verdict))
+    return pd.DataFrame(rows, columns=["measure", "paper_sign", "paper", "difference", "ci_lo", "ci_hi", "n_pause",
+                                       "n_clog", "verdict"])

@@ -110,6 +110,40 @@ class ArchDensityMap:
         self._computed = True
         return self
 
+    def arch_sizes(self, arches: pd.DataFrame) -> np.ndarray:
+        """Area each arch covers on this map's grid (D^2 with ``scale='D'``, else length^2).
+
+        The mean over a class is the integral of that class's density map, so the difference of
+        the class means is the integral of :attr:`difference`: the "size" of Fig. 4(b), one value
+        per arch (NaN for rows that are not usable arches), so that it has a standard error.
+
+        Examples
+        --------
+        >>> arches = pd.DataFrame({"status": ["ok"], "outcome": ["clog"], "outlet_width": [1.0],
+        ...                        "arch_u": [[0.0]], "arch_v": [[0.5]], "arch_diameter": [[0.5]]})
+        >>> m = ArchDensityMap(extent=(-1.0, 1.0, 0.0, 1.0), bins=(200, 100))
+        >>> round(float(m.arch_sizes(arches)[0]), 3)  # pi / 16
+        0.196
+        """
+        uu, vv = np.meshgrid(self._uc, self._vc)
+        cell = (self.u_edges[1] - self.u_edges[0]) * (self.v_edges[1] - self.v_edges[0])
+        out = np.full(len(arches), np.nan)
+        sel = ((arches["status"] == "ok") & arches["outcome"].isin(["pause", "clog"])).to_numpy()
+        for i, row in enumerate(arches.itertuples(index=False)):
+            if not sel[i]:
+                continue
+            u = np.asarray(row.arch_u, float)
+            v = np.asarray(row.arch_v, float)
+            r = 0.5 * np.asarray(row.arch_diameter, float)
+            if self.scale == "D":
+                D = float(row.outlet_width)
+                u, v, r = u / D, v / D, r / D
+            cover = np.zeros(uu.shape, bool)
+            for uk, vk, rk in zip(u, v, r):
+                cover |= (uu - uk) ** 2 + (vv - vk) ** 2 <= rk * rk
+            out[i] = cover.sum() * cell
+        return out
+
     def _need(self) -> None:
         if not self._computed:
             raise AttributeError("no density computed yet: call compute() first")

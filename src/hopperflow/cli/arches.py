@@ -124,6 +124,10 @@ def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_ang
         con = contrast_features(table, features=feats)
         summary["clog_minus_pause"] = {r.feature: {"difference": r.difference, "se": r.se, "p_value": r.p_value}
                                        for r in con.itertuples()}
+        from ..arches.compare import paper_comparison
+
+        # one row per measure of Fig. 4: the paper's sign, this table's difference, its 95% interval
+        summary["paper_comparison"] = paper_comparison(table).to_dict("records")
     pauses = labelled[labelled["outcome"] == "pause"]
     if int(np.isfinite(pauses["pause_duration"].to_numpy(float)).sum()) >= 3:
         from ..arches.compare import duration_correlation
@@ -158,6 +162,9 @@ def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_ang
         rows.append((f"{k} arches", m["n"], ""))
         for f in feats:
             rows.append((f"  mean {f}", m[f], ""))
+    for r in summary.get("paper_comparison", []):
+        rows.append((f"clog - pause {r['measure']}", f"{r['difference']:.3g} [{r['ci_lo']:.3g}, {r['ci_hi']:.3g}]",
+                     f"paper: {'clog < pause' if r['paper_sign'] < 0 else 'clog > pause'}; {r['verdict']}"))
     for f, r in summary.get("clog_minus_pause", {}).items():
         rows.append((f"clog - pause {f}", f"{r['difference']:+.4g} +- {r['se']:.2g} (p = {r['p_value']:.2g})", ""))
     for f, r in summary.get("spearman_with_pause_duration", {}).items():
