@@ -43,7 +43,7 @@ SCRIPT = textwrap.dedent("""
     notes = []
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        figs, summary = _arches_stage(notes, False)
+        figs, summary = _arches_stage(notes, False)[:2]  # (figures, summary, ...)
     res["reproduce-arches"] = {"notes": notes, "err": err.getvalue(), "figures": len(figs), "summary": summary}
     print(json.dumps(res))
 """)
