@@ -29,6 +29,8 @@ def main() -> None:
     ap.add_argument("--exposure", type=float, default=None)
     ap.add_argument("--processes", type=int, default=2)
     ap.add_argument("--frames", type=int, default=800, help="source frames of the clip")
+    ap.add_argument("--search-range", type=float, default=None, help="linking search range, mm")
+    ap.add_argument("--workdir", default=None, help="keep the rendered clip here and reuse it")
     args = ap.parse_args()
 
     from hopperflow.pipeline import TrackMetadata
@@ -37,18 +39,22 @@ def main() -> None:
     from hopperflow.video.clip import clip_dir
     from hopperflow.video.track import track_video
 
-    tmp = Path(tempfile.mkdtemp(prefix="acc_track_"))
+    tmp = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="acc_track_"))
+    tmp.mkdir(parents=True, exist_ok=True)
     fps = 130.0 / args.speedup
     model = ImageModel.preset(args.preset).replace(exposure=args.exposure)
     n_out = int(args.frames / args.speedup)
-    res = render_run(clip_dir(), tmp / "clip.tif", fps=fps, frames=(0, n_out), model=model, seed=0)
-    info = res.info
+    video = tmp / f"clip_{args.preset}_x{args.speedup:g}_e{model.exposure:g}_{n_out}.tif"
+    if video.exists() and Path(str(video) + ".json").exists():
+        info = json.loads(Path(str(video) + ".json").read_text())
+    else:
+        info = render_run(clip_dir(), video, fps=fps, frames=(0, n_out), model=model, seed=0).info
     cam = Camera(**info["camera"])
     s = cam.pixel_scale
     rec = recording_frames(pd.read_parquet(clip_dir() / "tracks.parquet"))
     truth = true_positions(rec, cam, fps=fps, source_fps=130.0, frames=(0, n_out), origin=0)
     t = time.perf_counter()
-    tr = track_video(tmp / "clip.tif", tmp / "t.parquet", pixel_scale=s, fps=fps,
+    tr = track_video(video, tmp / "t.parquet", pixel_scale=s, fps=fps, search_range=args.search_range,
                      outlet_center=info["outlet_center_mm"], outlet_width=info["outlet_width_mm"],
                      processes=args.processes)
     wall = time.perf_counter() - t

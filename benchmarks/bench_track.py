@@ -3,7 +3,8 @@
 Both run in the same process on the same rendered clip, and both are scored against the truth it
 was rendered from.  The reference is what a first try does: ``trackpy.batch`` with one feature
 diameter (the small grains', rounded up to odd pixels) and otherwise default settings over every
-frame, then ``trackpy.link`` with the same search range as hopperflow and default memory.
+frame, then ``trackpy.link`` with a search range of 0.45 d_S (without a predictor a larger one gives
+subnetworks too large to solve) and default memory.
 
     .venv/bin/python benchmarks/bench_track.py [--run RUN_DIR] [--frames 200] [--preset mild] [--processes 2]
 

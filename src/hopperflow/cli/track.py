@@ -48,7 +48,7 @@ def _frames(text):
 @click.option("--margin", type=float, default=None, help="Around the semicircle (mm; default 3 of the largest diameter).")
 @click.option("--below", type=float, default=None, help="Below the outlet line (mm; default --margin).")
 @click.option("--frames", "frames", default=None, metavar="A:B", help="Only frames A..B-1.")
-@click.option("--search-range", type=float, default=None, help="Linking search range (mm; default 0.45 d_min).")
+@click.option("--search-range", type=float, default=None, help="Linking search range from the predicted position (mm; default 0.8 d_min).")
 @click.option("--memory", type=int, default=3, show_default=True, help="Frames a grain may be missed and keep its id.")
 @click.option("--processes", type=int, default=None, help="Worker processes (default: the CPUs, at most 8).")
 @click.option("--chunk-frames", type=int, default=None,

@@ -166,7 +166,9 @@ def track_video(video, out, *, pixel_scale: float, diameters=(6.0, 7.4, 8.6), fp
         Frames [a, b) only.
     search_range : float, optional
         Largest distance (mm) a grain may move from its predicted position between frames
-        (default 0.45 of the smallest diameter).
+        (default 0.8 of the smallest diameter: a search range of 0.45 d_S lost grains whose velocity
+        changed by more than that in a frame, in collisions near the outlet at 2x the virtual hopper's
+        speed).
     memory : int
         Frames a grain may be missed and still keep its id.
     processes : int, optional
@@ -203,7 +205,7 @@ def track_video(video, out, *, pixel_scale: float, diameters=(6.0, 7.4, 8.6), fp
     chunk_frames = 0 if chunk_frames is None else chunk_frames        # 0: chosen below from the frames
     if chunk_frames != 0 and (int(chunk_frames) != chunk_frames or chunk_frames < 1):
         raise ParameterError(f"parameter 'chunk_frames' must be a positive integer, got {chunk_frames!r}")
-    search_range = 0.45 * d[0] if search_range is None else real("search_range", search_range, positive=True)
+    search_range = 0.8 * d[0] if search_range is None else real("search_range", search_range, positive=True)
     src = open_video(video)
     n_all = len(src)
     a, b = (0, n_all) if frames is None else (max(0, int(frames[0])), min(n_all, int(frames[1])))
