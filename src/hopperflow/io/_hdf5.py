@@ -926,7 +926,9 @@ def read_hdf_table(path, key: str | None = None, *, what: str = "table") -> pd.D
                 raise DataFileError(f"{path}: no node {key!r} in the HDF5 store (nodes: {', '.join(nodes[:10]) or 'none'})")
             names = [k]
         else:
-            names = pandas_nodes(f, source) or ["/"]
+            names = pandas_nodes(f, source)
+            # trackpy's bookkeeping nodes ('_Frames_Cache') are not data
+            names = [n for n in names if not n.rsplit("/", 1)[-1].startswith("_")] or names or ["/"]
         parts = []
         for name in names:
             node = table_node(f, name, source)
