@@ -227,6 +227,19 @@ def test_classifier_reports_and_refuses():
         SizeClassifier.fit(sizes / 2)
 
 
+def test_video_file_through_imageio(tmp_path):
+    pytest.importorskip("imageio_ffmpeg")
+    import imageio.v3 as iio
+
+    frames = np.stack([np.full((64, 80), 20 * k, np.uint8) for k in range(8)])
+    iio.imwrite(tmp_path / "a.mp4", frames, fps=10, codec="libx264", macro_block_size=16)
+    src = open_video(tmp_path / "a.mp4")
+    assert len(src) == 8 and src.shape == (64, 80)
+    for i in (5, 2, 7):                                       # out of order: the decoder restarts
+        assert src.read(i).mean() == pytest.approx(20 * i, abs=3)
+    assert src.read(3, (10, 20, 0, 5)).shape == (10, 5)
+
+
 def test_reader_reads_only_the_region(tmp_path):
     import tifffile
 

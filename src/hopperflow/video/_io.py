@@ -217,7 +217,7 @@ class _ImageioSource(VideoSource):
         except Exception as exc:  # noqa: BLE001
             raise DataFileError(f"{path}: cannot be decoded as a video ({_one_line(exc)})") from None
         n = props.shape[0] if props.shape and len(props.shape) >= 3 else None
-        if not n or n <= 0:
+        if n is None or not np.isfinite(n) or n <= 0:          # some plugins do not know (ffmpeg: inf)
             n = sum(1 for _ in iio.imiter(path))
         self.n_frames = int(n)
         self.shape = a0.shape
