@@ -11,24 +11,81 @@ __version__ = "0.1.0"
 
 from .errors import ConvergenceError, DataFileError, HopperflowError, ParameterError, SchemaError
 from .segmentation import Segmentation, Thresholds
-from .events import EVENT_COLUMNS, event_definition, flow_rate, segment, summarize_events, validate_events
-from .io.events import read_events, write_events
-from .io.mass import read_mass, write_mass
-from .io.series import open_series
-from .io.tracks import read_tracks
-from .model.first_passage import FirstPassageResult, first_passage
-from .model.fokker_planck import OccupationResult, QSDResult, occupation_density, quasi_stationary
-from .model.fourstate import FourStateModel
-from .model.fourstate_fit import ClogTimeGoodnessOfFit, FourStateFit
-from .model.langevin import LangevinResult, simulate
-from .model.predict import Prediction, predict
-from .model.params import LangevinParams
-from .model.potential import barrier, effective_potential
-from .model.presets import load_preset, preset_names
-from .arches import ArchDensityMap, ArchFinder, ClogPredictor, Outlet, compare_features, evaluate_classifiers, find_arch, find_arches
-from .dem import DEMConfig, load_dem_config, load_dem_sample, run_dem
-from .io.snapshots import read_snapshots
-from .pipeline import TrackMetadata, analyze_tracks, flow_statistics, synthetic_recording
+
+# Everything else is imported on first use (PEP 562), so that `import hopperflow` and the command
+# line start without numpy, scipy, pandas or numba; `from hopperflow import X` and `hf.X` work as
+# usual, and `dir(hopperflow)` lists the whole public API.
+_LAZY = {
+    "EVENT_COLUMNS": ".events",
+    "event_definition": ".events",
+    "flow_rate": ".events",
+    "segment": ".events",
+    "summarize_events": ".events",
+    "validate_events": ".events",
+    "read_events": ".io.events",
+    "write_events": ".io.events",
+    "read_mass": ".io.mass",
+    "write_mass": ".io.mass",
+    "open_series": ".io.series",
+    "read_tracks": ".io.tracks",
+    "FirstPassageResult": ".model.first_passage",
+    "first_passage": ".model.first_passage",
+    "OccupationResult": ".model.fokker_planck",
+    "QSDResult": ".model.fokker_planck",
+    "occupation_density": ".model.fokker_planck",
+    "quasi_stationary": ".model.fokker_planck",
+    "FourStateModel": ".model.fourstate",
+    "ClogTimeGoodnessOfFit": ".model.fourstate_fit",
+    "FourStateFit": ".model.fourstate_fit",
+    "LangevinResult": ".model.langevin",
+    "simulate": ".model.langevin",
+    "Prediction": ".model.predict",
+    "predict": ".model.predict",
+    "LangevinParams": ".model.params",
+    "barrier": ".model.potential",
+    "effective_potential": ".model.potential",
+    "load_preset": ".model.presets",
+    "preset_names": ".model.presets",
+    "ArchDensityMap": ".arches",
+    "ArchFinder": ".arches",
+    "ClogPredictor": ".arches",
+    "Outlet": ".arches",
+    "compare_features": ".arches",
+    "evaluate_classifiers": ".arches",
+    "find_arch": ".arches",
+    "find_arches": ".arches",
+    "DEMConfig": ".dem",
+    "load_dem_config": ".dem",
+    "load_dem_sample": ".dem",
+    "run_dem": ".dem",
+    "read_snapshots": ".io.snapshots",
+    "TrackMetadata": ".pipeline",
+    "analyze_tracks": ".pipeline",
+    "flow_statistics": ".pipeline",
+    "synthetic_recording": ".pipeline",
+}
+
+
+_SUBPACKAGES = ("arches", "cli", "dem", "events", "fit", "io", "model", "pipeline", "plots", "reproduce", "report",
+                "sweep", "video")
+
+
+def __getattr__(name: str):
+    from importlib import import_module
+
+    module = _LAZY.get(name)
+    if module is None:
+        if name in _SUBPACKAGES:  # hf.model.langevin, as with eager imports
+            return import_module(f".{name}", __name__)
+        raise AttributeError(f"module 'hopperflow' has no attribute {name!r}")
+    value = getattr(import_module(module, __name__), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "__version__",

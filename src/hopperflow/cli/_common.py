@@ -5,10 +5,11 @@ import json
 import math
 
 import click
-import numpy as np
 
 
 def _jsonable(obj):
+    import numpy as np  # not at import time: the command line starts without numpy
+
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -30,9 +31,14 @@ def echo_json(obj) -> None:
     click.echo(json.dumps(_jsonable(obj), indent=2, allow_nan=False))
 
 
+def _is_float(value) -> bool:
+    # a Python float or a numpy floating scalar, without importing numpy
+    return isinstance(value, float) or (type(value).__module__ == "numpy" and "float" in type(value).__name__)
+
+
 def echo_table(rows: list[tuple[str, object, str]]) -> None:
     """Print ``(name, value, unit)`` rows as an aligned two-column table."""
     width = max(len(r[0]) for r in rows)
     for name, value, unit in rows:
-        text = f"{value:.6g}" if isinstance(value, (float, np.floating)) else str(value)
+        text = f"{value:.6g}" if _is_float(value) else str(value)
         click.echo(f"{name:<{width}}  {text} {unit}".rstrip())

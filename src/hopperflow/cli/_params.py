@@ -5,8 +5,6 @@ import functools
 
 import click
 
-from ..model.presets import load_params
-
 
 def params_options(func):
     """Add ``--params`` and ``--preset`` to a command; the wrapped function gets ``params``
@@ -17,6 +15,8 @@ def params_options(func):
     @click.option("--preset", default=None, help="A shipped parameter preset instead of --params, e.g. paper-D3.86.")
     @functools.wraps(func)
     def wrapper(*args, params_path=None, preset=None, **kwargs):
+        from ..model.presets import load_params
+
         return func(*args, params=load_params(params_path, preset), **kwargs)
 
     return wrapper

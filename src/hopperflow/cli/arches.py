@@ -5,7 +5,6 @@ import json
 from pathlib import Path
 
 import click
-import numpy as np
 
 from ..errors import DataFileError, ParameterError
 from ._common import echo_json, echo_table
@@ -81,6 +80,8 @@ def _outlet_from(meta_path, center, width, y_up, wall_angle, corner_radius=None)
 def arches_cmd(snapshots, outlet_center, outlet_width, meta_path, y_up, wall_angle, corner_radius, definition, contact_tol,
                overlap_tol, search_radius, frame, events_path, mass_path, lag, key, out_path, plots_dir, as_json):
     """Find and measure the arch over the outlet at every stop in SNAPSHOTS (one row per event)."""
+    import numpy as np
+
     from ..arches.compare import attach_pause_durations, contrast_features
     from ..arches.table import find_arches, write_arch_table
     from ..io.snapshots import read_snapshots
@@ -209,6 +210,8 @@ def predict_clog(arches, train_path, model_path, save_model, features, folds, bo
     table when the outlet is given (--outlet-center/--outlet-width or --meta): the arch in each
     stop's first frame is found first.
     """
+    import numpy as np
+
     import pandas as pd
 
     from ..arches.classify import DEFAULT_FEATURES, ClogPredictor, evaluate_classifiers

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import click
 
-from ..model.fourstate import FourStateModel
 from ._common import echo_json, echo_table
 
 # The paper's D = 3.86 d_L values (text after Eq. 2 and Fig. 2b).
@@ -26,6 +25,8 @@ _UNITS = {"mean_pauses": "", "mean_mass": "m_L", "tau_plus": "s", "tau_minus": "
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the sampled ensemble of --plot.")
 def fourstate(p, tau_f, tau_p, m_f, as_json, plot_path, flows, seed):
     """Predictions of the four-state model (paper Eqs. 3-4): pauses, mass, clogging-time law."""
+    from ..model.fourstate import FourStateModel
+
     model = FourStateModel(p=p, tau_f=tau_f, tau_p=tau_p, m_f=m_f)
     values = {k: getattr(model, k) for k in _KEYS}
     if plot_path is not None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-import numpy as np
 
 from ..errors import DataFileError, ParameterError
 from ._common import echo_json, echo_table
@@ -131,6 +130,8 @@ def _read_histogram(path):
     need = {"lo", "hi", "count"}
     if not need <= set(df.columns):
         raise DataFileError(f"{path}: a histogram needs the columns lo, hi, count (m_L/s, m_L/s, number)")
+    import numpy as np
+
     lo, hi = df["lo"].to_numpy(float), df["hi"].to_numpy(float)
     if lo.size == 0:
         raise DataFileError(f"{path}: the histogram has no rows")

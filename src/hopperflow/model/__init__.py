@@ -1,0 +1,4 @@
+"""hopperflow.model: see the modules of this package; ``hopperflow.model.<module>`` imports one on first use."""
+from .._lazy import submodules
+
+__getattr__ = submodules(__name__)

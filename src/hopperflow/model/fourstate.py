@@ -15,8 +15,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
-from scipy import special, stats
 
 from .._validate import count, real
 from ..errors import ParameterError
@@ -206,6 +204,8 @@ class FourStateModel:
         q = b / a
         if kb == 0 or q == 1.0:
             return np.ones(1), np.array([float(ka + kb)]), a
+        from scipy import stats  # scipy and pandas where they are needed: the summary numbers need neither
+
         lo = int(stats.nbinom.ppf(_NB_TAIL, kb, q))
         hi = int(stats.nbinom.isf(_NB_TAIL, kb, q)) + 1
         j = np.arange(max(lo, 0), hi + 1)
@@ -228,6 +228,8 @@ class FourStateModel:
         order = np.argsort(tp, kind="stable")
         xs = tp[order] * rate
         res = np.zeros_like(xs)
+        from scipy import special
+
         log_coef = np.log(w) - special.gammaln(shapes)
         cum = np.concatenate([[0.0], np.cumsum(w)])
         k = len(w)
@@ -310,6 +312,8 @@ class FourStateModel:
 
     # ------------------------------------------------------------------ mass
     def _mass_dist(self, n_pauses):
+        from scipy import stats
+
         if n_pauses is None:
             return stats.expon(scale=self.mean_mass)
         n = count("n_pauses", n_pauses)
@@ -386,6 +390,8 @@ class FourStateModel:
         flow_start_end = np.repeat(end[offsets] - duration[offsets], n_seg)
         start = end - duration - flow_start_end
         mass = np.where(is_flow, duration * self.flow_rate, 0.0)
+        import pandas as pd
+
         return pd.DataFrame(
             {
                 "flow_id": flow_id,

@@ -1,0 +1,158 @@
+"""The import graph: a command line that starts without the heavy libraries, and layers without circles.
+
+Not timing tests (the machines are noisy): what is imported is checked instead.
+"""
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "hopperflow"
+HEAVY = ("numpy", "scipy", "pandas", "numba", "matplotlib", "pyarrow", "h5py", "sklearn", "dask", "lammps")
+
+
+def _loaded_after(argv: list[str]) -> list[str]:
+    code = (
+        "import sys, json, contextlib, io\n"
+        "from hopperflow.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        f"    main({argv!r})\n"
+        f"print(json.dumps(sorted(m for m in {HEAVY!r} if m in sys.modules)))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("argv", [["--version"], ["--help"], ["simulate", "--help"], ["analyze", "--help"]])
+def test_help_and_version_import_no_heavy_library(argv):
+    assert _loaded_after(argv) == []
+
+
+def test_fourstate_needs_numpy_only():
+    assert _loaded_after(["fourstate", "--json"]) == ["numpy"]
+
+
+def test_import_hopperflow_is_light_and_the_api_complete():
+    code = ("import sys, hopperflow as hf\n"
+            f"print(sorted(m for m in {HEAVY!r} if m in sys.modules))\n"
+            "missing = [n for n in hf.__all__ if not hasattr(hf, n)]\n"
+            "print(missing)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.splitlines()
+    assert out == ["[]", "[]"]
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(SRC.parent).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def _top_level_imports(path: Path) -> set[str]:
+    """Modules of hopperflow imported when ``path`` is imported (statements outside functions)."""
+    name = _module_name(path)
+    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    tree = ast.parse(path.read_text())
+    out: set[str] = set()
+
+    def visit(node):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+                continue
+            if isinstance(child, ast.If) and "TYPE_CHECKING" in ast.unparse(child.test):
+                continue
+            if isinstance(child, ast.ImportFrom):
+                if child.level:
+                    base = package.split(".")
+                    base = base[: len(base) - (child.level - 1)]
+                    mod = ".".join(base + ([child.module] if child.module else []))
+                else:
+                    mod = child.module or ""
+                if mod.startswith("hopperflow"):
+                    out.add(mod)
+                    for alias in child.names:
+                        sub = f"{mod}.{alias.name}"
+                        if (SRC.parent / Path(*sub.split("."))).with_suffix(".py").exists() or \
+                                (SRC.parent / Path(*sub.split("."))).is_dir():
+                            out.add(sub)
+            elif isinstance(child, ast.Import):
+                out.update(a.name for a in child.names if a.name.startswith("hopperflow"))
+            visit(child)
+
+    visit(tree)
+    out.discard(name)
+    return out
+
+
+def _graph() -> dict[str, set[str]]:
+    mods = {_module_name(p): p for p in SRC.rglob("*.py")}
+    graph = {}
+    for name, path in mods.items():
+        # importing a.b.c runs a/__init__ and a/b/__init__ first
+        deps = set()
+        for d in _top_level_imports(path):
+            while d and d not in mods:
+                d = d.rsplit(".", 1)[0] if "." in d else ""
+            if d:
+                deps.add(d)
+        graph[name] = deps - {name}
+    return graph
+
+
+def _cycles(graph):
+    index, low, stack, on, out = {}, {}, [], set(), []
+    counter = [0]
+
+    def strong(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                strong(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            strong(v)
+    return out
+
+
+def test_no_import_circles():
+    # a package's __init__ importing its own submodules is not a circle (Python runs it first)
+    graph = _graph()
+    for name in graph:
+        graph[name] = {d for d in graph[name] if not (name.startswith(d + ".") and d.count(".") < name.count("."))}
+    assert _cycles(graph) == []
+
+
+def test_layers_import_downward():
+    graph = _graph()
+    # the event definition and the table schema do not depend on models, fits or the pipeline
+    low = {"hopperflow.segmentation", "hopperflow.errors", "hopperflow._validate"}
+    for mod in low:
+        assert not {d for d in graph[mod] if d not in low | {"hopperflow"}}, (mod, graph[mod])
+    # io and the event table never import the pipeline, fits, plots or the command line
+    for mod, deps in graph.items():
+        if mod.startswith("hopperflow.io") or mod == "hopperflow.events":
+            bad = {d for d in deps if d.split(".")[1] in {"pipeline", "fit", "plots", "cli", "reproduce", "sweep"}}
+            assert not bad, (mod, bad)
