@@ -250,3 +250,32 @@ def test_reader_reads_only_the_region(tmp_path):
     np.testing.assert_array_equal(src.read(3, (10, 20, 5, 25)), a[3, 10:20, 5:25])
     with pytest.raises(DataFileError, match="no such file"):
         open_video(tmp_path / "missing.tif")
+
+
+def test_free_fall_keeps_identities(tmp_path):
+    """Columns of grains released one by one and falling freely (g at 130 fps): they reach 13 mm
+    (2 d_S) per frame at the bottom; the velocity predictor keeps every grain on one track."""
+    from hopperflow.video import VideoWriter, render_frames
+
+    g = 9.81e3 / 130.0 ** 2                       # mm per frame^2
+    rows, pid = [], 0
+    for ci, x in enumerate((20.0, 30.0, 40.0, 50.0, 60.0)):
+        for k in range(10):
+            t0, y0 = 3 * k + ci, 60.0 + 10.0 * k
+            for f in range(50):
+                y = y0 - 0.5 * g * max(f - t0, 0) ** 2
+                if y < -10:
+                    break
+                rows.append((f, pid, x, y, (6.0, 7.4, 8.6)[(k + ci) % 3]))
+            pid += 1
+    tr = pd.DataFrame(rows, columns=["frame", "particle", "x", "y", "diameter"])
+    cam = Camera.from_field(10.0, 0.0, 70.0, 100.0, pixel_scale=0.2)
+    with VideoWriter(tmp_path / "ff.tif") as w:
+        for _, img in render_frames(tr, cam, model=ImageModel.preset("mild").replace(exposure=0.1), seed=2):
+            w.write(img)
+    res = track_video(tmp_path / "ff.tif", tmp_path / "ff.parquet", pixel_scale=0.2, processes=1)
+    tk = pd.read_parquet(tmp_path / "ff.parquet")
+    sc = score_tracking(tk, true_positions(tr, cam), region=(1.0, 1.0, 59.0, 99.0))
+    assert res.n_tracks == pid == 50
+    assert sc["recall"] == 1.0 and sc["precision"] == 1.0 and sc["swaps"] == 0 and sc["breaks"] == 0
+    assert sc["class_right"] == 1.0
