@@ -27,6 +27,10 @@ __all__ = [
 
 G = 9.81  #: gravitational acceleration (m/s^2)
 
+BACKGROUND_DIRECTIONS = ("angle", "horizontal", "vertical", "both")
+BACKGROUND_SPECTRA = ("sine", "broadband")
+RESTART_MODES = ("checkpoint", "previous_arch")
+
 
 def _check(cond: bool, name: str, msg: str) -> None:
     if not cond:
@@ -163,18 +167,39 @@ class ContactConfig:
 class VibrationConfig:
     """The vibration pulse that starts a flow and the weak continuous background vibration.
 
-    The background is a sinusoidal acceleration of the whole cell, applied (exactly, in the cell's
-    frame) as an oscillating addition to gravity on every grain.  The pulse is an oscillating
-    acceleration of the grains within ``pulse_radius`` of the outlet centre (the speaker).
+    The background is an acceleration of the whole cell, applied (exactly, in the cell's frame) as
+    an oscillating addition to gravity on every grain: a sine (the default) or band-limited noise
+    (``background_spectrum = "broadband"``, as from the laboratory's recirculation hose).  The
+    pulse is an oscillating acceleration of the grains within ``pulse_radius`` of the outlet
+    centre (the speaker).
 
     Attributes
     ----------
     background_gamma : float
-        Peak background acceleration over g (dimensionless Gamma); 0 is off.
+        Peak background acceleration over g (dimensionless Gamma) of the sine; 0 is off.  A
+        broadband background has the same mean power (RMS ``background_gamma / sqrt(2)`` per
+        shaken direction).
     background_frequency : float
-        Background frequency (Hz).
+        Background frequency (Hz) of the sine.
     background_angle_deg : float
-        Direction of the background shaking from the horizontal (degrees; 90 is vertical).
+        Direction of the background shaking from the horizontal (degrees; 90 is vertical); used
+        when ``background_direction = "angle"``.
+    background_direction : str
+        ``"angle"`` (default: along ``background_angle_deg``), ``"horizontal"``, ``"vertical"`` or
+        ``"both"``: horizontal and vertical at once, each of amplitude ``background_gamma``; a sine
+        then moves the cell on a circle (vertical a quarter period behind), a broadband background
+        has independent noises in x and y.
+    background_spectrum : str
+        ``"sine"`` (default) or ``"broadband"``: a random-phase multisine of
+        ``background_components`` equal-amplitude sines, one frequency drawn in each of as many
+        equal slices of ``background_band`` (a flat, band-limited, nearly Gaussian noise).  Its
+        frequencies and phases are drawn once per run from the run's seeded generator and kept in
+        the checkpoint, and the signal is a function of the run's absolute time, so it is
+        reproducible and continues across a resume.
+    background_band : tuple of float
+        ``(f_min, f_max)`` of the broadband background (Hz), ``0 < f_min < f_max``.
+    background_components : int
+        Sines in the broadband background (1-64; the cost grows with it).
     pulse_gamma : float
         Peak pulse acceleration over g.
     pulse_frequency : float
@@ -192,6 +217,10 @@ class VibrationConfig:
     background_gamma: float = 0.2
     background_frequency: float = 30.0
     background_angle_deg: float = 0.0
+    background_direction: str = "angle"
+    background_spectrum: str = "sine"
+    background_band: tuple[float, ...] = (5.0, 60.0)
+    background_components: int = 24
     pulse_gamma: float = 3.0
     pulse_frequency: float = 15.0
     pulse_duration: float = 0.3
@@ -202,6 +231,15 @@ class VibrationConfig:
     def __post_init__(self):
         _check(self.background_gamma >= 0, "vibration.background_gamma", "must be >= 0")
         _check(self.background_frequency > 0, "vibration.background_frequency", "must be > 0 (Hz)")
+        object.__setattr__(self, "background_band", tuple(float(f) for f in self.background_band))
+        _check(self.background_direction in BACKGROUND_DIRECTIONS, "vibration.background_direction",
+               f"must be one of {', '.join(BACKGROUND_DIRECTIONS)}, got {self.background_direction!r}")
+        _check(self.background_spectrum in BACKGROUND_SPECTRA, "vibration.background_spectrum",
+               f"must be one of {', '.join(BACKGROUND_SPECTRA)}, got {self.background_spectrum!r}")
+        _check(len(self.background_band) == 2 and 0 < self.background_band[0] < self.background_band[1],
+               "vibration.background_band", f"must be [f_min, f_max] with 0 < f_min < f_max (Hz), got {list(self.background_band)}")
+        _check(int(self.background_components) == self.background_components and 1 <= self.background_components <= 64,
+               "vibration.background_components", f"must be an integer in [1, 64], got {self.background_components}")
         _check(self.pulse_gamma >= 0, "vibration.pulse_gamma", "must be >= 0")
         _check(self.pulse_frequency > 0, "vibration.pulse_frequency", "must be > 0 (Hz)")
         _check(self.pulse_duration > 0, "vibration.pulse_duration", "must be > 0 (s)")
@@ -231,6 +269,16 @@ class ProtocolConfig:
         A flow still running after this long is cut and recorded as ``truncated`` (s).
     fps : float
         Camera frame rate (frames/s); an integer number of time steps per frame.
+    restart : str
+        How a flow begins.  ``"checkpoint"`` (default): from the checkpoint written after the
+        previous flow, loaded afresh with no contact history (the tangential springs of the
+        clogged packing are lost, so the arch may sag before the pulse); a resumed run gives the
+        same flows as an unbroken one.  ``"previous_arch"``: the same LAMMPS instance goes on, so
+        the flow starts from the previous stop's arch exactly as it stood, contacts and
+        tangential history included, and is broken by the pulse.  The checkpoint is still written
+        after every flow, but the flow after a resume starts from it without contact history, so
+        a resumed run differs from an unbroken one after the resume point (same statistics, not
+        the same flows).
     """
 
     settle_time: float = 1.5
@@ -241,6 +289,7 @@ class ProtocolConfig:
     max_pulses: int = 8
     max_flow_time: float = 120.0
     fps: float = 130.0
+    restart: str = "checkpoint"
 
     def __post_init__(self):
         _check(self.settle_time >= 0, "protocol.settle_time", "must be >= 0 (s)")
@@ -251,6 +300,8 @@ class ProtocolConfig:
         _check(int(self.max_pulses) == self.max_pulses and self.max_pulses >= 1, "protocol.max_pulses", "must be an integer >= 1")
         _check(self.max_flow_time > self.complete_after, "protocol.max_flow_time", "must exceed complete_after (s)")
         _check(self.fps > 0, "protocol.fps", "must be > 0")
+        _check(self.restart in RESTART_MODES, "protocol.restart",
+               f"must be one of {', '.join(RESTART_MODES)}, got {self.restart!r}")
 
 
 @dataclass(frozen=True)
@@ -358,6 +409,9 @@ class DEMConfig:
                     if not isinstance(v, (list, tuple)) or not all(isinstance(e, (int, float)) and not isinstance(e, bool) for e in v):
                         raise ParameterError(f"{source}: {name}.{key} must be a list of numbers, got {v!r}")
                     v = tuple(float(e) for e in v)
+                elif isinstance(default, str):
+                    if not isinstance(v, str):
+                        raise ParameterError(f"{source}: {name}.{key} must be a string, got {v!r}")
                 vals[key] = v
             kwargs[name] = klass(**vals)
         return cls(**kwargs)

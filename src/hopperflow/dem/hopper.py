@@ -28,6 +28,7 @@ __all__ = ["VirtualHopper", "FlowResult"]
 log = logging.getLogger(__name__)
 
 WALL_TYPE_OFFSET = 1
+NOISE_DEGREE = 7  #: degree of the per-frame polynomial of the broadband background
 
 
 def _f(v) -> str:
@@ -102,10 +103,15 @@ class VirtualHopper:
         self.next_track_id = self.n
         self.next_event_id = 0
         self.types = None  # per grain size index
+        self.noise = None  # broadband background: per axis, freq/phase/amp lists (drawn at the fill)
         self._check_geometry()
 
     # ------------------------------------------------------------------ geometry
     def _check_geometry(self) -> None:
+        v = self.cfg.vibration
+        if v.background_spectrum == "broadband" and v.background_band[1] > self.fps:
+            raise ParameterError(f"vibration.background_band: {v.background_band[1]:g} Hz is above the frame rate "
+                                 f"({self.fps:g} /s), beyond the per-frame interpolation")
         if self.D >= self.W - 2 * self.dw:
             raise ParameterError(f"cell.outlet_width: {self.cfg.cell.outlet_width} d_L is wider than the cell")
 
@@ -208,8 +214,16 @@ fix freeze walls freeze
 fix side grains wall/gran hooke/history {self._pair_args(c.wall_friction)} xplane 0.0 {_f(self.W)}
 """)
         self._redefine_time_vars()
-        self.cmd("""variable gm equal "sqrt(v_gx*v_gx+v_gy*v_gy)"
+        v = self.cfg.vibration
+        if v.background_spectrum == "sine":
+            self.cmd("""variable gm equal "sqrt(v_gx*v_gx+v_gy*v_gy)"
 fix grav grains gravity v_gm vector v_gx v_gy 0.0""")
+        else:
+            # constant gravity plus one body force per shaken direction, each evaluated once a step
+            self.cmd(f"fix grav grains gravity {_f(G)} vector 0.0 -1.0 0.0")
+            for name, (ux, uy) in self._background_axes().items():
+                if v.background_gamma > 0:
+                    self.cmd(f"fix bg{name} grains gravity v_bn{name} vector {_f(ux)} {_f(uy)} 0.0")
         if c.plate_drag > 0:
             self.cmd(f"fix plates grains viscous {_f(c.plate_drag * mL)} {scale}")
         if c.rolling_drag > 0:
@@ -223,6 +237,13 @@ fix grav grains gravity v_gm vector v_gx v_gy 0.0""")
 
     def run_frames(self, nframes: int = 1) -> None:
         """Advance ``nframes`` camera frames."""
+        if self.cfg.vibration.background_spectrum == "broadband":
+            for _ in range(nframes):
+                self._noise_frame()
+                pre = "yes" if self.need_setup else "no"
+                self.cmd(f"run {self.spf} pre {pre} post no")
+                self.need_setup = False
+            return
         steps = self.spf * nframes
         pre = "yes" if self.need_setup else "no"
         self.cmd(f"run {steps} pre {pre} post no")
@@ -233,6 +254,8 @@ fix grav grains gravity v_gm vector v_gx v_gy 0.0""")
         """Create the cell and the grains, close the outlet, let the grains settle, open it."""
         self._create_box()
         pos, types = self._fill_positions()
+        if self.cfg.vibration.background_spectrum == "broadband":
+            self.noise = self._draw_noise()
         walls = self._wall_disks()
         self.nwall = len(walls)
         self.types = types
@@ -268,12 +291,87 @@ fix grav grains gravity v_gm vector v_gx v_gy 0.0""")
         if made != len(ids):
             raise LammpsError(f"LAMMPS created {made} of {len(ids)} atoms (outside the box?)")
 
+    def _background_axes(self) -> dict:
+        """The shaken directions of a broadband background: name -> unit vector."""
+        v = self.cfg.vibration
+        d = v.background_direction
+        if d == "horizontal":
+            return {"x": (1.0, 0.0)}
+        if d == "vertical":
+            return {"y": (0.0, 1.0)}
+        if d == "both":
+            return {"x": (1.0, 0.0), "y": (0.0, 1.0)}
+        th = math.radians(v.background_angle_deg)
+        return {"a": (math.cos(th), math.sin(th))}
+
+    def _draw_noise(self) -> dict:
+        """Frequencies (Hz), phases and amplitudes (m/s^2) of the broadband background, per axis.
+
+        One frequency uniformly in each of ``background_components`` equal slices of the band, a
+        uniform phase, equal amplitudes ``Gamma g / sqrt(K)`` (RMS ``Gamma g / sqrt(2)``, the
+        sine's); drawn from a generator seeded by the run's, so the same seed gives the same noise.
+        """
+        v = self.cfg.vibration
+        gen = np.random.default_rng(int(self.rng.integers(2 ** 63)))
+        k = int(v.background_components)
+        lo, hi = v.background_band
+        edges = np.linspace(lo, hi, k + 1)
+        amp = v.background_gamma * G / math.sqrt(k)
+        out = {}
+        for name in self._background_axes():
+            f = edges[:-1] + gen.uniform(0.0, 1.0, k) * np.diff(edges)
+            ph = gen.uniform(0.0, 2 * math.pi, k)
+            out[name] = {"freq": f.tolist(), "phase": ph.tolist(), "amp": [amp] * k}
+        return out
+
+    def background_signal(self, t) -> dict:
+        """The broadband background's acceleration (m/s^2) per axis at absolute times ``t`` (s)."""
+        t = np.asarray(t, float)
+        return {name: sum(a * np.sin(2 * math.pi * f * t + p) for f, p, a in zip(c["freq"], c["phase"], c["amp"]))
+                for name, c in self.noise.items()}
+
+    def _noise_frame(self) -> None:
+        """Define the broadband background for the next frame (from the current step on).
+
+        A sum of many sines in a LAMMPS variable costs more than the contacts of 200 grains, so the
+        multisine is instead interpolated over each frame by a polynomial of degree
+        ``NOISE_DEGREE`` in the step (Chebyshev nodes; relative error < 1e-3 up to the frame rate),
+        set from Python before each frame: the same values whatever the history of runs, since it
+        depends on the absolute time only.
+        """
+        step0 = int(self.lmp.extract_global("ntimestep"))
+        T = self.spf * self.dt
+        ts = self.t0 + step0 * self.dt
+        k = NOISE_DEGREE
+        xn = np.cos(np.pi * (np.arange(k + 1) + 0.5) / (k + 1))  # Chebyshev nodes in [-1, 1]
+        sig = self.background_signal(ts + (xn + 1) / 2 * T)
+        x = f"((step-{step0})*{_f(2.0 / self.spf)}-1)"
+        for name, vals in sig.items():
+            c = np.polynomial.chebyshev.cheb2poly(np.polynomial.chebyshev.chebfit(xn, vals, k))
+            horner = _f(c[-1])
+            for ci in c[-2::-1]:
+                horner = f"{_f(ci)}+{x}*({horner})"
+            self.cmd(f'variable bn{name} equal "{horner}"')
+
     def _redefine_time_vars(self) -> None:
         v = self.cfg.vibration
         th = math.radians(v.background_angle_deg)
         ab = v.background_gamma * G
         w = 2 * math.pi * v.background_frequency
         tt = f"({_f(self.t0)}+step*dt)"
+        if v.background_spectrum == "broadband":
+            self._noise_frame()
+            return
+        if v.background_direction == "both":
+            self.cmd(f"""
+variable gx equal "{_f(ab)}*sin({_f(w)}*{tt})"
+variable gy equal "{_f(-G)}-{_f(ab)}*cos({_f(w)}*{tt})"
+""")
+            return
+        if v.background_direction == "horizontal":
+            th = 0.0
+        elif v.background_direction == "vertical":
+            th = math.pi / 2
         self.cmd(f"""
 variable gx equal "{_f(ab * math.cos(th))}*sin({_f(w)}*{tt})"
 variable gy equal "{_f(-G)}+{_f(ab * math.sin(th))}*sin({_f(w)}*{tt})"
@@ -291,6 +389,7 @@ variable gy equal "{_f(-G)}+{_f(ab * math.sin(th))}*sin({_f(w)}*{tt})"
             "types": self.types.tolist(),
             "nwall": int(self.nwall),
             "rng": self.rng.bit_generator.state,
+            **({"noise": self.noise} if self.noise is not None else {}),
         }
 
     @classmethod
@@ -305,6 +404,10 @@ variable gy equal "{_f(-G)}+{_f(ab * math.sin(th))}*sin({_f(w)}*{tt})"
         self.next_event_id = int(state["next_event_id"])
         self.types = np.asarray(state["types"], dtype=np.int64)
         self.nwall = int(state["nwall"])
+        self.noise = state.get("noise")
+        if config.vibration.background_spectrum == "broadband" and self.noise is None:
+            raise ParameterError("vibration.background_spectrum: the checkpoint holds no broadband noise "
+                                 "(made with another configuration)")
         self.lmp = new_lammps()
         self.cmd(f"read_restart {restart_path}")
         # A fresh pair style: the contact history restored from a restart file made runs from the

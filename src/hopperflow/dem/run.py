@@ -12,8 +12,11 @@ Layout of the output folder ``DIR``::
 
 After every completed flow its parts are written, then the checkpoint, then the top-level files are
 rebuilt (every write atomic).  A killed run therefore keeps every completed flow and a new call
-with the same arguments resumes at the next one; every flow starts from a freshly loaded checkpoint,
-so a resumed run gives the same flows as an unbroken one.
+with the same arguments resumes at the next one.  With ``protocol.restart = "checkpoint"`` (the
+default) every flow starts from a freshly loaded checkpoint, so a resumed run gives the same flows as
+an unbroken one; with ``"previous_arch"`` one LAMMPS instance runs flow after flow (contact history
+kept) and only the first flow after a resume starts from the checkpoint, so the flows after a resume
+point differ from an unbroken run's (the same statistics).
 """
 from __future__ import annotations
 
@@ -186,7 +189,7 @@ def run_dem(config: DEMConfig | None = None, *, n_flows: int, seed: int, out, pr
     lv = lammps_version()
     if state_path.exists():
         state = json.loads(state_path.read_text())
-        if state.get("key") != key:
+        if _normalised_key(state.get("key")) != key:
             raise ParameterError(
                 f"{out}: holds a run with another configuration or seed; choose another --out or the same parameters")
     else:
@@ -201,9 +204,16 @@ def run_dem(config: DEMConfig | None = None, *, n_flows: int, seed: int, out, pr
         finally:
             hopper.close()
     k = int(state["next_flow"])
+    # protocol.restart = "previous_arch": one LAMMPS instance goes on from flow to flow (the arch of
+    # the previous stop, contacts included); it is loaded from the checkpoint only at the first flow
+    # of this call.  "checkpoint": every flow from the freshly loaded checkpoint.
+    keep = cfg.protocol.restart == "previous_arch"
+    hopper = None
     while k < n_flows:
-        hopper = VirtualHopper.from_restart(cfg, restart, state["hopper"])
+        if hopper is None:
+            hopper = VirtualHopper.from_restart(cfg, restart, state["hopper"])
         bar = None
+        ok = False
         try:
             cb = None
             if progress:
@@ -221,16 +231,29 @@ def run_dem(config: DEMConfig | None = None, *, n_flows: int, seed: int, out, pr
             _write_parquet(res.snapshots, _part(out, k, "snapshots"))
             _write_parquet(pd.DataFrame([res.summary]), _part(out, k, "flow"))
             state = _checkpoint(hopper, restart, state_path, key, k + 1)
+            ok = True
         finally:
             if bar is not None:
                 bar.close()
-            hopper.close()
+            if not (ok and keep and k + 1 < n_flows):
+                hopper.close()
+                hopper = None
         k += 1
         _consolidate(out, cfg, seed, n_flows, k, lv)
     if not (out / "meta.json").exists() or resumed_from >= n_flows or n_flows == 0:
         _consolidate(out, cfg, seed, n_flows, k, lv)
     flows = pd.read_parquet(out / "flows.parquet")
     return DEMRun(out=out, n_flows=k, resumed_from=resumed_from, flows=flows)
+
+
+def _normalised_key(key):
+    """A stored run key with the configuration's keys added since it was written at their defaults."""
+    if not isinstance(key, dict) or "config" not in key:
+        return key
+    try:
+        return {**key, "config": DEMConfig.from_dict(key["config"]).to_dict()}
+    except Exception:
+        return key
 
 
 def _checkpoint(hopper: VirtualHopper, restart: Path, state_path: Path, key: dict, next_flow: int) -> dict:
