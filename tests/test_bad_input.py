@@ -305,9 +305,6 @@ TRACK_DEFECTS = ["nan_x", "inf_y", "text_x", "fractional_frame", "negative_frame
                  "zero_diameter", "nan_particle", "duplicate"]
 
 
-@pytest.mark.xfail(strict=True, reason="--strict does not reach the mass computation yet: a duplicate "
-                   "(frame, particle) row skips its flow with a warning instead of stopping (analyze_tracks "
-                   "does not pass on_error to ejected_mass / _stream_by_frame)")
 def test_strict_stops_at_a_duplicate_row(rec, tmp_path, capfd):
     bad, row, col, text = _defect(rec.tracks, "duplicate", 100)
     (tmp_path / "out").mkdir()
@@ -325,13 +322,13 @@ def test_track_defect_named_by_file_column_and_row(kind, fmt, where, rec, capfd)
         out = d / "out"
         path = _write(bad, d / f"tracks.{fmt}")
         # --strict: an error naming the file, the row and the column; nothing written
-        # (a duplicate row: see test_strict_stops_at_a_duplicate_row)
-        if kind != "duplicate":
-            _refused(_analyze(rec, path, out, "--strict"), capfd, out, f"tracks.{fmt}", f"row {row}:",
-                     f"column {col!r}", text)
-        # without: the flow of that row is skipped with a warning, the other flow goes on
+        _refused(_analyze(rec, path, out, "--strict"), capfd, out, f"tracks.{fmt}", f"row {row}:",
+                 f"column {col!r}", text)
+        # without: the flow of that row is skipped with a warning, the other flow goes on, and the
+        # exit status says that a flow was skipped
         rc, err = _run(_analyze(rec, path, out), capfd)
-        assert rc == 0, err
+        assert rc == 3, err
+        assert "1 flow(s) skipped" in err
         warn = [x for x in err.splitlines() if x.startswith("warning: ")]
         assert len(warn) == 1 and f"row {row}:" in warn[0] and f"column {col!r}" in warn[0] and "skipped" in warn[0]
         assert not NUMPY_REPR.search(err), err

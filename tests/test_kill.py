@@ -135,6 +135,7 @@ def test_simulate_series_killed_then_rerun(where, tmp_path):
     _run(argv(out))
     pd.testing.assert_frame_equal(pd.read_parquet(out / "events.parquet"), pd.read_parquet(ref / "events.parquet"))
     _series_equal(out / "series.h5", ref / "series.h5")
+    assert _temporaries(out) == []  # the rerun removed the killed writer's leftovers
 
 
 def test_analyze_mass_out_killed_then_rerun(tmp_path):
@@ -157,6 +158,7 @@ def test_analyze_mass_out_killed_then_rerun(tmp_path):
     _run(argv(out))
     for name in ("events.parquet", "mass.parquet"):
         pd.testing.assert_frame_equal(pd.read_parquet(out / name), pd.read_parquet(ref / name))
+    assert _temporaries(out) == []
 
 
 def test_sweep_killed_then_resumed(tmp_path):

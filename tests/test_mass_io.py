@@ -33,3 +33,24 @@ def test_bad_tables(tmp_path):
         read_mass(tmp_path / "junk.parquet")
     with pytest.raises(DataFileError, match="no such file"):
         read_mass(tmp_path / "none.csv")
+
+
+def test_atomic_write_removes_the_leftovers_of_dead_writers_only(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from hopperflow.io._atomic import atomic_path
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True, check=True)
+    pid_dead = int(dead.stdout)
+    stale = tmp_path / f".a.txt.{pid_dead}.x1.txt.part"
+    live = tmp_path / f".a.txt.{os.getppid()}.x2.txt.part"  # our parent is alive
+    other = tmp_path / f".b.txt.{pid_dead}.x3.txt.part"  # another name: not this write's business
+    for p in (stale, live, other):
+        p.write_text("half")
+    with atomic_path(tmp_path / "a.txt") as tmp:
+        tmp.write_text("whole")
+    assert (tmp_path / "a.txt").read_text() == "whole"
+    assert not stale.exists() and live.exists() and other.exists()

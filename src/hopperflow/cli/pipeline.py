@@ -39,6 +39,16 @@ def _is_mass_series(path, key) -> bool:
         elif suffix == ".csv":
             with open(path, newline="") as fh:
                 cols = [c.strip() for c in fh.readline().split(",")]
+        else:
+            from ..io._hdf5 import HDF5_SUFFIXES, open_h5, pandas_nodes, table_node
+
+            if suffix in HDF5_SUFFIXES:
+                # only the node's column names are read (no data, nothing unpickled)
+                with open_h5(path) as f:
+                    nodes = ["/" + key.strip("/")] if key else [n for n in pandas_nodes(f, str(path))
+                                                                  if not n.rsplit("/", 1)[-1].startswith("_")]
+                    if len(nodes) == 1:
+                        cols = list(table_node(f, nodes[0], str(path)).columns)
     except (OSError, ValueError):
         return False  # the tracks reader reports what is wrong with the file
     return {"flow_id", "frame", "mass"} <= set(cols) and "particle" not in cols
@@ -74,6 +84,9 @@ def analyze(tracks, segmentation, segmentation_given, outlet_center, outlet_widt
     TRACKS is a trackpy table (frame, particle, x, y, diameter or size class), or an already
     reduced mass series (flow_id, frame, t, mass; recognised by its columns), which is cut at each
     flow's start by the tracks' rule (first motion, or --starts) and segmented.
+
+    Exit status: 0 when every flow was analysed, 3 when the events were written but some flows
+    were skipped (the reasons are printed; --strict makes the first one an error), 2 for bad input.
     """
     from ..errors import ParameterError
     from ..io.events import write_events
@@ -86,7 +99,7 @@ def analyze(tracks, segmentation, segmentation_given, outlet_center, outlet_widt
         from ..io.mass import read_mass
         from ..pipeline.analyze import analyze_mass
 
-        mass = read_mass(tracks)
+        mass = read_mass(tracks, key=key)
         # the tracks' start rule: each flow starts at its first motion (or the given frame), so a
         # quiet lead is not a zero-mass "flow" and a "pause"; a flow without motion is skipped
         with warnings.catch_warnings(record=True) as caught:
@@ -109,7 +122,7 @@ def analyze(tracks, segmentation, segmentation_given, outlet_center, outlet_widt
             echo_table([("input", "mass series", ""), ("flows analysed", n_flows, ""),
                         ("flows skipped", len(res.report.skipped), ""), ("events", len(ev), "rows")])
             click.echo(f"events written to {out}" + (f", mass series to {mass_out}" if mass_out else ""))
-        return 0
+        return _skipped_status(len(res.report.skipped))
     if outlet_center is None or outlet_width is None:
         raise ParameterError("options --outlet-center X Y and --outlet-width D are required for a tracks table")
 
@@ -142,6 +155,18 @@ def analyze(tracks, segmentation, segmentation_given, outlet_center, outlet_widt
                     ("events", len(res.events), "rows"), ("outlet width", meta.outlet_width_dl, "d_L")]
                    + [(k.replace("_", " "), v, "") for k, v in rep["counters"].items() if v])
         click.echo(f"events written to {out}" + (f", mass series to {mass_out}" if mass_out else ""))
+    return _skipped_status(rep["n_flows_skipped"])
+
+
+#: Exit status of ``analyze`` when it finished but skipped flows (bad rows, no motion).
+EXIT_SKIPPED = 3
+
+
+def _skipped_status(n_skipped: int) -> int:
+    if n_skipped:
+        click.echo(f"note: {n_skipped} flow(s) skipped (reasons above); exit status {EXIT_SKIPPED}. "
+                   "--strict stops at the first instead", err=True)
+        return EXIT_SKIPPED
     return 0
 
 

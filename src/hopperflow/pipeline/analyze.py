@@ -14,7 +14,8 @@ import pandas as pd
 from .. import events as _events
 from ..errors import ParameterError
 from ..io.tracks import check_outlet_in_view, iter_tracks, read_tracks, validate_tracks
-from .mass import check_orientation, MassAccumulator, _TrackOrderError, _assemble, _empty_mass, _py, ejected_mass
+from .mass import (MassAccumulator, _TrackOrderError, _assemble, _empty_mass, _py, _skip_or_raise, check_orientation,
+                   ejected_mass)
 from .meta import TrackMetadata
 from .report import PipelineReport
 
@@ -486,7 +487,8 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
         df = tracks if isinstance(tracks, pd.DataFrame) else read_tracks(tracks, columns=columns, key=key)
         has_flow_id = "flow_id" in df.columns or (columns or {}).get("flow_id") in df.columns
         canon = validate_tracks(df, meta, source=source, on_error=on_error, report=report)
-        mass = ejected_mass(canon, meta, source=source, max_missing_frames=max_missing_frames, report=report, **kw)
+        mass = ejected_mass(canon, meta, source=source, max_missing_frames=max_missing_frames, report=report,
+                            on_error=on_error, **kw)
         report.n_rows = len(df)
     else:
         head = next(iter(iter_tracks(tracks, by="frame", chunk_rows=1, columns=columns, key=key)), None)
@@ -505,7 +507,7 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
             first = first and len(canon) == 0
             sub = PipelineReport(source=source)
             parts.append(ejected_mass(canon, meta, source=source, max_missing_frames=max_missing_frames,
-                                      report=sub, **kw))
+                                      report=sub, on_error=on_error, **kw))
             sub.n_rows = len(chunk)
             report.merge(sub)
             bar.update(len(chunk))
@@ -621,15 +623,15 @@ def _stream_by_frame(path, meta, report, *, source, columns, key, chunk_rows, on
                 col = "particle" if exc.code == "duplicate" else "frame"
                 bad.add(flow)
                 accs.pop(flow, None)
-                report.skip(flow, f"{source}: row {row}: column {col!r}: {exc}")
+                _skip_or_raise(report, on_error, flow, f"{source}: row {row}: column {col!r}: {exc}")
     bar.close()
     pieces = []
     for flow in sorted(accs):
         acc = accs[flow]
         run = acc.longest_missing_run()
         if run > max_missing_frames:
-            report.skip(flow, f"{source}: column 'frame': {run} consecutive frames are missing in flow {flow} "
-                        f"(more than max_missing_frames={max_missing_frames})")
+            _skip_or_raise(report, on_error, flow, f"{source}: column 'frame': {run} consecutive frames are missing "
+                           f"in flow {flow} (more than max_missing_frames={max_missing_frames})")
             continue
         frames, mass, counters = acc.result()
         for k, v in counters.items():

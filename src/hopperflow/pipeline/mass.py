@@ -32,7 +32,7 @@ import numba
 import numpy as np
 import pandas as pd
 
-from ..errors import ParameterError
+from ..errors import ParameterError, SchemaError
 from .meta import TrackMetadata
 from .report import PipelineReport
 from .._validate import plain
@@ -540,7 +540,7 @@ def _runs(sorted_keys: np.ndarray):
 def ejected_mass(tracks: pd.DataFrame, meta: TrackMetadata, *, source: str = "tracks",
                  link_distance: float | None = None, link_max_gap: int = 10, max_missing_frames: int = 5,
                  report: PipelineReport | None = None, row_offset: int = 0,
-                 threads: int | None = None) -> pd.DataFrame:
+                 threads: int | None = None, on_error: str = "skip") -> pd.DataFrame:
     """Mass series M(t) of every flow in a canonical track table.
 
     Parameters
@@ -555,6 +555,9 @@ def ejected_mass(tracks: pd.DataFrame, meta: TrackMetadata, *, source: str = "tr
         Name of the input in messages.
     link_distance, link_max_gap : float, int
         Re-linking of tracks lost near the outlet (see :class:`MassAccumulator`).
+    on_error : {'skip', 'raise'}
+        A flow with a duplicate or out-of-order row, or too many missing frames: skipped and
+        noted in ``report`` (default), or raised as a :class:`SchemaError` (``--strict``).
     max_missing_frames : int
         A flow with a longer run of frames without any row is skipped (shorter runs are bridged
         and counted).
@@ -625,11 +628,11 @@ def ejected_mass(tracks: pd.DataFrame, meta: TrackMetadata, *, source: str = "tr
         if isinstance(res, _TrackOrderError):
             row = int(rows[s + res.position])
             col = "particle" if res.code == "duplicate" else "frame"
-            report.skip(_py(flow), f"{source}: row {row}: column {col!r}: {res}")
+            _skip_or_raise(report, on_error, _py(flow), f"{source}: row {row}: column {col!r}: {res}")
             continue
         if not isinstance(res, tuple):
-            report.skip(_py(flow), f"{source}: column 'frame': {res} consecutive frames are missing in flow "
-                        f"{flow} (more than max_missing_frames={max_missing_frames})")
+            _skip_or_raise(report, on_error, _py(flow), f"{source}: column 'frame': {res} consecutive frames are "
+                           f"missing in flow {flow} (more than max_missing_frames={max_missing_frames})")
             continue
         frames, mass, counters = res
         for k, v in counters.items():
@@ -639,6 +642,13 @@ def ejected_mass(tracks: pd.DataFrame, meta: TrackMetadata, *, source: str = "tr
         pieces.append((flow, frames, mass))
     check_orientation(report)
     return _assemble(pieces, meta.fps)
+
+
+def _skip_or_raise(report: PipelineReport, on_error: str, flow, message: str) -> None:
+    """A bad flow: skipped (noted in the report) or, with ``on_error='raise'`` (``--strict``), the error."""
+    if on_error == "raise":
+        raise SchemaError(message)
+    report.skip(flow, message)
 
 
 def check_orientation(report) -> None:
