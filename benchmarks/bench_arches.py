@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import time
 
-import numpy as np
 
 from hopperflow.arches import ArchFinder, Outlet, arch_features, find_arch_allpairs, find_arches, synthetic_snapshots
 

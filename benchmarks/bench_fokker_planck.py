@@ -46,7 +46,7 @@ def main() -> None:
     par = load_preset("paper-D3.86")
     quasi_stationary(par, n=200)  # warm-up (imports, first LAPACK calls)
 
-    print(f"preset paper-D3.86, quasi-stationary solve (grid + assembly + eigen-solve)")
+    print("preset paper-D3.86, quasi-stationary solve (grid + assembly + eigen-solve)")
     for n in sorted({1000, 2000, args.n, 8000}):
         b, med, q = best_of(lambda: quasi_stationary(par, n=n), args.repeat)
         print(f"  sparse  2 x {n:5d}: best {1e3 * b:7.2f} ms  median {1e3 * med:7.2f} ms  lambda_1 = {q.eigenvalue:.10f} 1/s")

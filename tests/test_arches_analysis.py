@@ -255,7 +255,7 @@ def test_duration_correlation(labelled):
 
 
 def test_paper_comparison_signs_and_verdicts(labelled):
-    from hopperflow.arches import PAPER_SIGNS, find_arches, paper_comparison
+    from hopperflow.arches import PAPER_SIGNS, paper_comparison
 
     table, _ = labelled
     rows = paper_comparison(table).set_index("measure")

@@ -8,7 +8,6 @@ that flow with a warning naming the row; ``--strict`` makes it an error.
 from __future__ import annotations
 
 import contextlib
-import os
 import re
 import tempfile
 import warnings

@@ -18,7 +18,7 @@ from threadpoolctl import ThreadpoolController
 # dense LAPACK on a shared 2-core machine: one BLAS thread is much faster than an oversubscribed pool
 one_blas_thread = ThreadpoolController().wrap(limits=1, user_api="blas")
 
-from hopperflow.errors import ConvergenceError, ParameterError
+from hopperflow.errors import ParameterError
 from hopperflow.model.fokker_planck import assemble, make_grid, quasi_stationary
 from hopperflow.model.params import LangevinParams
 

@@ -6,7 +6,6 @@ segmented (uncorrected) ones must be off by more than 4 SE where the derivation 
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pandas as pd

@@ -1,7 +1,6 @@
 """The pipeline on tracks from the virtual hopper (LAMMPS), whose engine logs every grain exit."""
 import json
 
-import numpy as np
 import pandas as pd
 import pytest
 

@@ -1,5 +1,4 @@
 """Reading tracks (CSV, Parquet, HDF5 incl. trackpy store layouts), chunking, and bad input."""
-import warnings
 
 import numpy as np
 import pandas as pd

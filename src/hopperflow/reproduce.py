@@ -340,7 +340,6 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     # 5: figures and report -----------------------------------------------------------------------
     t0 = time.perf_counter()
     from .io.series import open_series
-    from .plots.fig1 import fig1b
     from .plots.fig2 import fig2
     from .plots.fig3 import fig3a, fig3b
     from .plots.trajectory import plot_series_trajectory

@@ -1,6 +1,8 @@
 """The arch of every event of a snapshot table, one row per event (or per event and frame)."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 
@@ -173,7 +175,7 @@ def _empty() -> pd.DataFrame:
 _LIST_COLUMNS = ("arch_particles", "angles", "arch_u", "arch_v", "arch_diameter")
 
 
-def write_arch_table(arches: pd.DataFrame, path) -> "Path":
+def write_arch_table(arches: pd.DataFrame, path) -> Path:
     """Write an arch table atomically: ``.parquet`` (list columns native) or ``.csv`` (lists as JSON).
 
     Returns

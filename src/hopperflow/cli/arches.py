@@ -212,7 +212,6 @@ def predict_clog(arches, train_path, model_path, save_model, features, folds, bo
     """
     import numpy as np
 
-    import pandas as pd
 
     from ..arches.classify import DEFAULT_FEATURES, ClogPredictor, evaluate_classifiers
     from ..arches.table import read_arch_table

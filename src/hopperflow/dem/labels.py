@@ -143,7 +143,7 @@ def label_stops(snapshots: pd.DataFrame, mass: pd.DataFrame, segmentation: Segme
             lst.append((end, np.inf, "clog", np.nan, int(last["segment"]) + 1))
         intervals[int(fid)] = lst
     first = snapshots.groupby("event_id", sort=True).first()
-    keep, outcome, duration, which = [], [], [], []
+    keep, outcome, duration = [], [], []
     seen = set()
     for eid, row in first.iterrows():
         f = float(row["frame"])

@@ -104,8 +104,8 @@ class CalibrationResult:
         d = self.params.to_dict()
         lines = ["# hopperflow Langevin parameters, calibrated by `hopperflow calibrate`",
                  "# units: m_L/s, s, (m_L/s)^2/s, 1/s",
-                 f"# targets: " + ", ".join(f"{k} = {v:.6g} +- {self.errors[k]:.3g}" for k, v in self.targets.items()),
-                 f"# predicted: " + ", ".join(f"{k} = {v:.6g}" for k, v in self.predicted.items()),
+                 "# targets: " + ", ".join(f"{k} = {v:.6g} +- {self.errors[k]:.3g}" for k, v in self.targets.items()),
+                 "# predicted: " + ", ".join(f"{k} = {v:.6g}" for k, v in self.predicted.items()),
                  f"# delta_tilde = {self.delta_tilde:.6g}; thresholds x_stop = {self.x_stop:.6g}, x_restart = {self.x_restart:.6g} m_L/s; "
                  f"(r0 + r1) tau_F = {self.switching:.4g}",
                  "# one-sigma: " + ", ".join(f"{k} +- {v:.3g}" for k, v in self.std.items())]

@@ -13,8 +13,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # pandas is imported where a table is made, not with the model
+    import pandas as pd
 
 from .._validate import count, real
 from ..errors import ParameterError

@@ -23,7 +23,7 @@ import pandas as pd
 
 from .._validate import count, real
 from ..errors import ParameterError
-from ..events import _events_from_arrays, resolve_segmentation, segment, with_event_definition
+from ..events import _events_from_arrays, resolve_segmentation, with_event_definition
 from ..segmentation import DEFAULT_FPS, Segmentation, Thresholds
 from . import _kernels as K
 from .params import LangevinParams

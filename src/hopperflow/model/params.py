@@ -11,7 +11,6 @@ and x = y = 0 is absorbing (the clog).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Callable
