@@ -279,3 +279,21 @@ def test_free_fall_keeps_identities(tmp_path):
     assert res.n_tracks == pid == 50
     assert sc["recall"] == 1.0 and sc["precision"] == 1.0 and sc["swaps"] == 0 and sc["breaks"] == 0
     assert sc["class_right"] == 1.0
+
+
+def test_frame_that_cannot_be_decoded_midway(tmp_path, capsys):
+    """A PNG whose header is fine but whose data is cut: found by a worker after chunks were written;
+    exit 2 and nothing kept."""
+    frames = tmp_path / "frames"
+    res = render_run(clip_dir(), frames, frames=(0, 40), roi=FIELD, seed=1)
+    bad = sorted(frames.iterdir())[37]                  # not one of the 12 frames probed up front
+    bad.write_bytes(bad.read_bytes()[:200])
+    oc = res.info["outlet_center_mm"]
+    out = tmp_path / "t.parquet"
+    rc = main(["track", str(frames), "--pixel-scale", "0.2", "--outlet-center", str(oc[0]), str(oc[1]),
+               "--outlet-width", str(res.info["outlet_width_mm"]), "--chunk-frames", "10", "--processes", "1",
+               "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("error: ") and err.count("\n") == 1 and "cannot be decoded" in err, err
+    assert "frame_0000037" in err
+    _no_output(tmp_path, out)

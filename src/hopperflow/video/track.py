@@ -35,7 +35,7 @@ import numpy as np
 import pandas as pd
 
 from .._validate import real
-from ..errors import DataFileError, ParameterError
+from ..errors import DataFileError, HopperflowError, ParameterError
 from ._io import VideoSource, open_video
 from .classify import SizeClassifier
 from .locate import LocateSettings, locate_frame
@@ -266,7 +266,13 @@ def track_video(video, out, *, pixel_scale: float, diameters=(6.0, 7.4, 8.6), fp
     linker = _StreamLinker(s, search_range, memory, pdir)
     try:
         _run_chunks(src, chunks, todo, roi_px, settings, n_proc, name, progress, linker)
+    except HopperflowError:
+        # bad input (a frame that cannot be decoded): nothing of this run is kept
+        if created:
+            shutil.rmtree(pdir, ignore_errors=True)
+        raise
     except BaseException:
+        # interrupted: finished chunks stay for the next run
         if created and not any(pdir.glob("features_*.parquet")):
             shutil.rmtree(pdir, ignore_errors=True)
         raise
