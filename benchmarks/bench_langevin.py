@@ -25,7 +25,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from hopperflow.events import summarize_events
+from hopperflow.summary import summarize_events
 from hopperflow.io.series import open_series
 from hopperflow.model.langevin import default_step, demo_params, simulate, simulate_reference
 

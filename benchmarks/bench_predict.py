@@ -22,7 +22,8 @@ from hopperflow import load_preset, simulate
 from hopperflow.fit.calibrate import calibrate
 from hopperflow.fit.outlet import delta_tilde_from_outlet
 from hopperflow.fit.simulation import calibrate_segmented
-from hopperflow.model.predict import STATISTICS, event_statistics, predict
+from hopperflow.model.predict import STATISTICS, predict
+from hopperflow.summary import summarize_events
 from hopperflow.reproduce import params_at_outlet
 
 TARGETS = {"p": 0.595, "tau_f": 0.77, "tau_p": 1.26, "m_f": 69.4}
@@ -47,7 +48,7 @@ def main() -> None:
             pr = predict(par)
             times.append(time.perf_counter() - t)
         t = time.perf_counter()
-        ref = event_statistics(simulate(par, args.reference_flows, seed=987654).events)
+        ref = summarize_events(simulate(par, args.reference_flows, seed=987654).events)
         t_ref = time.perf_counter() - t
         worst_rel = max(abs(pr.values[k] / ref[k] - 1) for k in STATISTICS)
         worst_z = max(abs(pr.values[k] - ref[k]) / math.hypot(pr.stderr[k], ref[f"{k}_se"]) for k in STATISTICS)

@@ -34,7 +34,7 @@ def test_statistics_converge_as_dt_shrinks():
 def test_agrees_with_the_plain_numpy_euler_maruyama_reference():
     ours = simulate(P, 6000, seed=31).summary()
     ev = simulate_reference(P, 1500, seed=32, dt=2e-4)
-    from hopperflow.events import summarize_events
+    from hopperflow.summary import summarize_events
 
     ref = summarize_events(ev)
     _agree(ours, ref)

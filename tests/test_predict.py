@@ -14,7 +14,8 @@ import pandas as pd
 import pytest
 
 import hopperflow as hf
-from hopperflow.model.predict import STATISTICS, backflow_statistics, event_statistics, predict
+from hopperflow.model.predict import STATISTICS, backflow_statistics, predict
+from hopperflow.summary import summarize_events as event_statistics
 from hopperflow.reproduce import params_at_outlet
 
 PRESET = hf.load_preset("paper-D3.86")
@@ -118,10 +119,14 @@ def test_backflow_statistics_from_pauses_and_flow_rates():
 
 
 def test_predict_backflow_of_the_preset_is_reported():
-    pr = predict(PRESET, min_flows=2000, max_flows=2000, backflow_flows=300)
-    bf = pr.backflow
-    assert bf["pause_mass_p01"] < bf["pause_mass_median"] < 0
-    assert 0 < bf["frac_frames_backflow"] < 1
+    # the shipped preset keeps pauses near zero flow, as the paper says; the Psi = 1 calibration
+    # of the same targets drifts far below zero (docs/calibration.md)
+    bf = predict(PRESET, min_flows=2000, max_flows=2000, backflow_flows=500).backflow
+    assert abs(bf["pause_mass_median"]) < 1.0 and bf["pause_mass_p01"] > -3.0
+    assert bf["frac_frames_backflow"] < 0.005
+    old = predict(hf.load_preset("paper-D3.86-psi1"), min_flows=2000, max_flows=2000, backflow_flows=500).backflow
+    assert old["pause_mass_median"] < -2.0 and old["pause_mass_p01"] < -15.0
+    assert old["frac_frames_backflow"] > 0.1
 
 
 def test_predict_rejects_bad_input():

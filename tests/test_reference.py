@@ -13,7 +13,8 @@ import pandas as pd
 import pytest
 
 from hopperflow.errors import ParameterError
-from hopperflow.events import segment, summarize_events, validate_events
+from hopperflow.events import segment, validate_events
+from hopperflow.summary import summarize_events
 from hopperflow.model import reference as R
 from hopperflow.model.langevin import demo_params, simulate_reference
 from hopperflow.model.reference import _run, _Slots

@@ -6,7 +6,8 @@ import pandas as pd
 import pytest
 
 from hopperflow.errors import ParameterError, SchemaError
-from hopperflow.events import flow_rate, segment, summarize_events, validate_events
+from hopperflow.events import flow_rate, segment, validate_events
+from hopperflow.summary import summarize_events
 
 FPS = 100.0
 

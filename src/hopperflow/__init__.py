@@ -20,7 +20,7 @@ _LAZY = {
     "event_definition": ".events",
     "flow_rate": ".events",
     "segment": ".events",
-    "summarize_events": ".events",
+    "summarize_events": ".summary",
     "validate_events": ".events",
     "read_events": ".io.events",
     "write_events": ".io.events",

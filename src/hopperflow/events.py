@@ -26,7 +26,7 @@ import pandas as pd
 from .errors import ParameterError, SchemaError
 from ._validate import plain
 
-__all__ = ["EVENT_COLUMNS", "KINDS", "validate_events", "empty_events", "segment", "summarize_events",
+__all__ = ["EVENT_COLUMNS", "KINDS", "validate_events", "empty_events", "segment",
            "flow_rate", "event_definition", "with_event_definition", "Segmentation", "DEFAULT_W_ZERO", "DEFAULT_MIN_PAUSE", "DEFAULT_END_QUIET", "DEFAULT_MIN_FLOW_MASS"]
 
 #: The required columns of an event table, in order.
@@ -513,61 +513,3 @@ def _segment_arrays(mass, offs, seg, cap):
     fn(mass, offs.astype(np.int64), seg["fps"], seg["w_zero"], seg["l_min"], seg["l_end"],
        seg["min_flow_mass"], cap, o_nseg, o_start, o_len, o_mass, o_cens, o_used)
     return o_nseg, o_start, o_len, o_mass, o_cens
-
-
-
-def summarize_events(events: pd.DataFrame) -> dict:
-    """The four-state statistics of an event table, with standard errors (complete flows only).
-
-    Parameters
-    ----------
-    events : pandas.DataFrame
-        An event table.
-
-    Returns
-    -------
-    dict
-        ``n_flows``, ``n_censored`` (flows whose last segment is censored; excluded from the
-        estimates below), ``n_pauses``; ``p`` (clogs / zero-flow events), ``tau_f`` and
-        ``tau_p`` (mean flow and pause durations, s), ``m_f`` (mean flow mass, m_L),
-        ``mean_clog_time`` (s), ``mean_pauses``, and for each estimate ``<name>_se``, its
-        standard error.
-
-    Notes
-    -----
-    p, tau_f, tau_p and m_f are the censoring-aware maximum-likelihood estimates of
-    :meth:`hopperflow.FourStateModel.fit` (one implementation for the whole package);
-    ``mean_clog_time`` and ``mean_pauses`` are plain sample means over the complete flows.
-
-    Examples
-    --------
-    >>> ev = pd.DataFrame({"flow_id": [0, 0, 0, 1], "segment": [0, 1, 2, 0],
-    ...                    "kind": ["flow", "pause", "flow", "flow"], "start": [0.0, 1.0, 2.0, 0.0],
-    ...                    "duration": [1.0, 1.0, 0.5, 2.0], "mass": [90.0, 0.0, 45.0, 180.0]})
-    >>> s = summarize_events(ev)
-    >>> round(s["p"], 4), s["tau_f"], s["mean_clog_time"]
-    (0.6667, 1.1666666666666667, 2.25)
-    """
-    from .model.fourstate import FourStateModel
-
-    ev = validate_events(events)
-    cens_flow = ev.groupby("flow_id", sort=True)["censored"].any()
-    n_flows = int(cens_flow.size)
-    n_cens = int(cens_flow.sum())
-    fit = FourStateModel.fit(ev)
-    out = {"n_flows": n_flows, "n_censored": n_cens, "n_pauses": int(fit.n_pauses)}
-    for name in ("p", "tau_f", "tau_p", "m_f"):
-        out[name], out[f"{name}_se"] = float(getattr(fit, name)), float(fit.stderr[name])
-    e = ev[~ev["flow_id"].map(cens_flow).to_numpy(bool)]
-    per_flow = e.groupby("flow_id", sort=True)
-
-    def mean_se(v):
-        v = np.asarray(v, float)
-        if v.size == 0:
-            return float("nan"), float("nan")
-        se = float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else float("nan")
-        return float(v.mean()), se
-
-    out["mean_clog_time"], out["mean_clog_time_se"] = mean_se(per_flow["duration"].sum())
-    out["mean_pauses"], out["mean_pauses_se"] = mean_se((per_flow["kind"].count() - 1) / 2)
-    return out

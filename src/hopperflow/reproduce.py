@@ -190,7 +190,8 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     from .pipeline.stats import flow_statistics
     from .report import ReportFigure, write_figures, write_report, write_results_json
 
-    from .model.predict import backflow_statistics, event_statistics, predict
+    from .model.predict import backflow_statistics, predict
+    from .summary import summarize_events
     from .segmentation import Segmentation
 
     segmentation = Segmentation() if segmentation is None else segmentation
@@ -264,7 +265,7 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     # pipeline's measurement, and how far pauses drift below zero flow
     t0 = time.perf_counter()
     pred = predict(params, segmentation, seed=seed + 1, rel_precision=0.01 if quick else 0.006, backflow=False)
-    measured = event_statistics(events)
+    measured = summarize_events(events)
     checks = {}
     for key in ("p", "tau_f", "tau_p", "m_f", "mean_clog_time", "mean_mass", "frac_paused", "frac_one_pause"):
         se = math.hypot(pred.stderr[key], measured[f"{key}_se"])

@@ -71,10 +71,10 @@ def _unpack(base: LangevinParams, u: np.ndarray, dtil: float, rsum: float) -> La
 
 def _stats(params: LangevinParams, n_flows: int, seed, segment_kw: dict) -> tuple[np.ndarray, dict]:
     from ..model.langevin import simulate
-    from ..model.predict import event_statistics
+    from ..summary import summarize_events
 
     res = simulate(params, n_flows, seed=seed, **segment_kw)
-    st = event_statistics(res.events)
+    st = summarize_events(res.events)
     if not (math.isfinite(st["tau_p"]) and st["tau_p"] > 0):
         raise ConvergenceError("calibration: the simulated flows have no pause at this point")
     values = {k: st[k] for k in _NAMES}

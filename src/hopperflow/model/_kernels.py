@@ -10,14 +10,17 @@ Everything here is numba code working on plain arrays; the public wrapper is
 - the step of the flow rate x (two schemes, see ``docs/langevin.md``):
 
   * ``SCHEME_CIR`` (default), by region.  Far from x = 0 (either y): the Lamperti variable
-    z = sqrt(2 (x + eps y / b) / b), b = delta / x0, has additive noise; a stochastic Heun step
-    (explicit weak order 2 for additive noise) on the large step.  y = 0 near x = 0: f = x h(x)
-    with h frozen at the step's start makes the step a zero-level CIR process whose transition is
-    exact, x_new = c chi'^2_0(lam), a Poisson(lam/2) mixture of Gamma laws with an atom at 0 that
-    is the clog (probability exp(-lam/2)).  y = 1 near x = 0 (pauses): the noise
-    sqrt(2 (b x+ + eps)) has a kink at 0; the step keeps it KAPPA standard deviations away
-    (Heun with additive noise for x < 0, Lamperti Heun for x > 0) down to a fine Euler-Maruyama
-    step next to it;
+    z = sqrt(2 (x + eps y / b) / b), b = delta / x0, has additive noise; for Psi = 1 there (the
+    constant and backstop families) the simplified weak order-2 Taylor step, else a stochastic
+    Heun step (the same order), on the large step.  y = 0 near x = 0: f = x h(x) with h frozen at
+    the step's start makes the step a zero-level CIR process whose transition is exact,
+    x_new = c chi'^2_0(lam), a Poisson(lam/2) mixture of Gamma laws with an atom at 0 that is the
+    clog (probability exp(-lam/2)).  y = 1 below x = 0 (pauses): whole Brownian steps with the
+    passage to 0 sampled exactly (Brownian bridge), except where the drift below 0 is not weak
+    (the backstop family) or eps = 0.  y = 1 above x = 0, and below it in those cases: the noise
+    sqrt(2 (b x+ + eps)) has a kink at 0; the step keeps it KAPPA standard deviations away (Heun
+    with additive noise for x < 0, Lamperti Heun for x > 0) down to a fine Euler-Maruyama step
+    next to it;
   * ``SCHEME_EM``: plain Euler-Maruyama, dx = f dt + sqrt(2 max(g + eps y, 0) dt) N(0, 1),
     absorbed when y = 0 and x <= 0 (the reference scheme, compiled).
 

@@ -128,13 +128,9 @@ class FourStateFit:
         z = stats.norm.isf((1 - level) / 2)
         n = self.n_clogs + self.n_pauses  # Bernoulli trials: flow segments that ended
         out = {}
-        if n > 0:
-            ph = self.p
-            centre = (ph + z * z / (2 * n)) / (1 + z * z / n)
-            half = z / (1 + z * z / n) * math.sqrt(ph * (1 - ph) / n + z * z / (4 * n * n))
-            out["p"] = (max(0.0, centre - half), min(1.0, centre + half))
-        else:
-            out["p"] = (math.nan, math.nan)
+        from ..summary import wilson_interval
+
+        out["p"] = wilson_interval(self.p * n, n, z)
         for name, d in (("tau_f", self.n_complete_flow_segments), ("tau_p", self.n_complete_pauses),
                         ("m_f", self.n_complete_flow_segments)):
             est = getattr(self, name)

@@ -44,10 +44,6 @@ _TAB_LO, _TAB_HI, _TAB_N = -2.0, 6.0, 8001
 
 SCHEMES = ("cir", "em")
 EVENT_MODES = ("segments", "thresholds")
-#: The step far from x = 0 (see ``docs/langevin.md``); a module setting for convergence studies.
-_FAR_STEP = K.FAR_TAYLOR
-#: The step in pauses below x = 0 (see ``docs/langevin.md``); a module setting for convergence studies.
-_PAUSE_STEP = K.PAUSE_BROWNIAN
 #: Euler-Maruyama runs on the interleaved-lane kernel (a module setting for tests and benchmarks).
 _EM_LANES = True
 
@@ -152,8 +148,8 @@ class LangevinResult:
 
     def summary(self) -> dict:
         """p, tau_f, tau_p, m_f, mean_clog_time and their standard errors (see
-        :func:`hopperflow.events.summarize_events`)."""
-        from ..events import summarize_events
+        :func:`hopperflow.summary.summarize_events`)."""
+        from ..summary import summarize_events
 
         return summarize_events(self.events)
 
@@ -207,8 +203,9 @@ def _settings_vector(params, *, fps, dt, pause_substeps, t_max, scheme, seg, sto
     S[K.S_TABLO] = _TAB_LO
     S[K.S_TABHI] = _TAB_HI
     S[K.S_EVMODE] = K.EV_FRAMES
-    S[K.S_FAR] = _FAR_STEP
-    S[K.S_PAUSE] = _PAUSE_STEP
+    # the kernel falls back to Heun far from 0 and to refined pause steps where these do not apply
+    S[K.S_FAR] = K.FAR_TAYLOR
+    S[K.S_PAUSE] = K.PAUSE_BROWNIAN
     return S, h0
 
 
@@ -319,8 +316,10 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
     t_max : float
         Time limit per flow, s; a flow not over by then is reported censored.
     scheme : {'cir', 'em'}
-        'cir': exact frozen-coefficient CIR step for the square-root noise, Euler-Maruyama
-        sub-steps in pauses (default); 'em': plain Euler-Maruyama.
+        'cir' (default): by region, the weak order-2 Taylor (or Heun) step of the Lamperti
+        variable in steady flow, the exact frozen-coefficient CIR step next to the clog, exact
+        Brownian steps below zero flow in pauses and refined steps next to the noise's kink
+        (``docs/langevin.md``); 'em': plain Euler-Maruyama.
     pause_substeps : int, optional
         Euler-Maruyama sub-steps per step in pauses (CIR scheme only).
     w_zero, min_pause, end_quiet, min_flow_mass : float, optional

@@ -25,102 +25,15 @@ import pandas as pd
 from .._validate import count, real
 from ..errors import ParameterError
 from ..segmentation import Segmentation, Thresholds
+from ..summary import STATISTICS, summarize_events
 from .params import LangevinParams
 
-__all__ = ["Prediction", "predict", "event_statistics", "backflow_statistics", "STATISTICS"]
+__all__ = ["Prediction", "predict", "backflow_statistics", "STATISTICS"]
 
-#: The statistics of a prediction (and of :func:`event_statistics`), with their units.
-STATISTICS = {"p": "", "tau_f": "s", "tau_p": "s", "m_f": "m_L", "mean_clog_time": "s", "mean_pauses": "",
-              "mean_mass": "m_L", "frac_paused": "", "frac_one_pause": ""}
 #: Back-flow statistics and their units (see :func:`backflow_statistics`).
 BACKFLOW = {"pause_mass_median": "m_L", "pause_mass_p01": "m_L", "frac_frames_backflow": ""}
 #: The flow rate below which a frame counts as back-flow, m_L/s.
 BACKFLOW_W = -5.0
-
-
-def _ratio(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """sum(a) / sum(b) over independent flows and its delta-method (cluster) standard error."""
-    sb = float(b.sum())
-    if sb <= 0:
-        return math.nan, math.nan
-    r = float(a.sum()) / sb
-    if a.size < 2:
-        return r, math.nan
-    resid = a - r * b
-    return r, float(math.sqrt(float(resid @ resid) * a.size / (a.size - 1)) / sb)
-
-
-def _mean(v: np.ndarray) -> tuple[float, float]:
-    if v.size == 0:
-        return math.nan, math.nan
-    return float(v.mean()), (float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else math.nan)
-
-
-def event_statistics(events: pd.DataFrame) -> dict:
-    """The measured statistics of an event table over its complete (uncensored) flows.
-
-    Parameters
-    ----------
-    events : pandas.DataFrame
-        An event table (:data:`hopperflow.EVENT_COLUMNS`, optionally ``censored``).
-
-    Returns
-    -------
-    dict
-        For each name of :data:`STATISTICS` (p; tau_f and tau_p in s; m_f and mean_mass in m_L;
-        mean_clog_time in s; mean_pauses; frac_paused, the share of flows with at least one
-        pause; frac_one_pause, with exactly one) the estimate and ``<name>_se``, its standard
-        error with flows as the independent units (ratio estimators for p, tau_f, tau_p, m_f:
-        no assumption on the shape of the duration laws); ``n_flows``, ``n_censored``.
-
-    Notes
-    -----
-    Over complete flows the ratio estimators equal the four-state maximum-likelihood estimates
-    of :meth:`hopperflow.FourStateModel.fit` (which also use the censored flows).
-
-    Examples
-    --------
-    >>> ev = pd.DataFrame({"flow_id": [0, 0, 0, 1], "segment": [0, 1, 2, 0],
-    ...                    "kind": ["flow", "pause", "flow", "flow"], "start": [0.0, 1.0, 2.0, 0.0],
-    ...                    "duration": [1.0, 1.0, 0.5, 2.0], "mass": [90.0, 0.0, 45.0, 180.0]})
-    >>> s = event_statistics(ev)
-    >>> round(s["p"], 4), round(s["tau_f"], 4), s["mean_clog_time"], s["frac_one_pause"]
-    (0.6667, 1.1667, 2.25, 0.5)
-    """
-    fid = events["flow_id"].to_numpy(np.int64)
-    seg = events["segment"].to_numpy(np.int64)
-    dur = events["duration"].to_numpy(float)
-    mass = events["mass"].to_numpy(float)
-    cens = events["censored"].to_numpy(bool) if "censored" in events.columns else np.zeros(fid.size, bool)
-    ids, inv = np.unique(fid, return_inverse=True)
-    n_all = ids.size
-    bad = np.bincount(inv, weights=cens, minlength=n_all) > 0
-    keep = ~bad[inv]
-    inv, seg, dur, mass = inv[keep], seg[keep], dur[keep], mass[keep]
-    n = n_all
-    is_flow = (seg % 2) == 0
-    nseg = np.bincount(inv, minlength=n)[~bad]
-    n_stop = (nseg + 1) / 2.0          # flow segments = zero-flow events (pauses + the clog)
-    n_pause = n_stop - 1.0
-    f_dur = np.bincount(inv, weights=np.where(is_flow, dur, 0.0), minlength=n)[~bad]
-    p_dur = np.bincount(inv, weights=np.where(is_flow, 0.0, dur), minlength=n)[~bad]
-    f_mass = np.bincount(inv, weights=np.where(is_flow, mass, 0.0), minlength=n)[~bad]
-    t_mass = np.bincount(inv, weights=mass, minlength=n)[~bad]
-    out: dict = {"n_flows": int(n_all), "n_censored": int(bad.sum())}
-    vals = {
-        "p": _ratio(np.ones(n_stop.size), n_stop),
-        "tau_f": _ratio(f_dur, n_stop),
-        "tau_p": _ratio(p_dur, n_pause),
-        "m_f": _ratio(f_mass, n_stop),
-        "mean_clog_time": _mean(f_dur + p_dur),
-        "mean_pauses": _mean(n_pause),
-        "mean_mass": _mean(t_mass),
-        "frac_paused": _mean((n_pause >= 1).astype(float)),
-        "frac_one_pause": _mean((n_pause == 1).astype(float)),
-    }
-    for k, (v, se) in vals.items():
-        out[k], out[f"{k}_se"] = v, se
-    return out
 
 
 def backflow_statistics(events: pd.DataFrame, w: np.ndarray | None = None, *, w_below: float = BACKFLOW_W) -> dict:
@@ -306,7 +219,7 @@ def predict(params: LangevinParams, events=None, *, seed: int = 0, rel_precision
         parts.append(res.events)
         n += need
         ev = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
-        st = event_statistics(ev)
+        st = summarize_events(ev)
         worst = max((st[f"{k}_se"] / abs(st[k]) if st[k] and math.isfinite(st[f"{k}_se"]) else math.inf)
                     for k in watched)
         if worst <= rel_precision or n >= max_flows:

@@ -59,13 +59,11 @@ def flow_totals(events: pd.DataFrame) -> pd.DataFrame:
 
 
 def _share(k: int, n: int, level: float) -> dict:
+    from ..summary import wilson_interval
+
     if n == 0:
         return {"value": math.nan, "ci": (math.nan, math.nan), "n": 0}
-    p = k / n
-    z = _st.norm.isf((1 - level) / 2)
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return {"value": p, "ci": (max(0.0, centre - half), min(1.0, centre + half)), "n": n}
+    return {"value": k / n, "ci": wilson_interval(k, n, float(_st.norm.isf((1 - level) / 2))), "n": n}
 
 
 @dataclass
