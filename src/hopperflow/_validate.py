@@ -42,3 +42,15 @@ def count(name: str, value, *, minimum: int = 0) -> int:
 def plain(value):
     """A numpy scalar as the Python number it holds (for messages: ``3``, not ``np.int64(3)``)."""
     return value.item() if hasattr(value, "item") and getattr(value, "ndim", 1) == 0 else value
+
+
+def reject_rows(bad, message, error=None) -> None:
+    """Raise for the first row where ``bad`` is True: ``error(message(position))`` (SchemaError by
+    default); nothing when no row is bad.  The one form of "find the first bad row, name it"."""
+    import numpy as np
+
+    bad = np.asarray(bad, bool)
+    if bad.any():
+        from .errors import SchemaError
+
+        raise (error or SchemaError)(message(int(np.flatnonzero(bad)[0])))

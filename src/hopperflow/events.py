@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import ParameterError, SchemaError
-from ._validate import plain
+from ._validate import plain, reject_rows
 
 __all__ = ["EVENT_COLUMNS", "KINDS", "validate_events", "empty_events", "segment",
            "flow_rate", "event_definition", "with_event_definition", "Segmentation", "DEFAULT_W_ZERO", "DEFAULT_MIN_PAUSE", "DEFAULT_END_QUIET", "DEFAULT_MIN_FLOW_MASS"]
@@ -117,39 +117,26 @@ def validate_events(events: pd.DataFrame, *, source: str = "events") -> pd.DataF
     for col in ("flow_id", "segment"):
         vals = pd.to_numeric(df[col], errors="coerce")
         bad = ~np.isfinite(vals.to_numpy(float)) | (vals.to_numpy(float) != np.round(vals.to_numpy(float)))
-        if bad.any():
-            pos = int(np.flatnonzero(bad)[0])
-            raise SchemaError(f"{source}: {_row_label(df, pos)}: column {col!r} must be an integer, got {plain(df[col].iloc[pos])!r}")
+        reject_rows(bad, lambda pos: f"{source}: {_row_label(df, pos)}: column {col!r} must be an integer, "
+                                     f"got {plain(df[col].iloc[pos])!r}")
         df[col] = vals.astype(np.int64)
-    if (df["segment"] < 0).any():
-        pos = int(np.flatnonzero(df["segment"].to_numpy() < 0)[0])
-        raise SchemaError(f"{source}: {_row_label(df, pos)}: column 'segment' must be >= 0")
+    reject_rows(df["segment"].to_numpy() < 0, lambda pos: f"{source}: {_row_label(df, pos)}: column 'segment' must be >= 0")
     kind = df["kind"].astype(str)
-    bad = ~kind.isin(KINDS).to_numpy()
-    if bad.any():
-        pos = int(np.flatnonzero(bad)[0])
-        raise SchemaError(
-            f"{source}: {_row_label(df, pos)}: unknown kind {plain(df['kind'].iloc[pos])!r} (expected 'flow' or 'pause')"
-        )
+    reject_rows(~kind.isin(KINDS).to_numpy(), lambda pos: f"{source}: {_row_label(df, pos)}: unknown kind "
+                f"{plain(df['kind'].iloc[pos])!r} (expected 'flow' or 'pause')")
     df["kind"] = kind.to_numpy(dtype=object)
     for col in ("start", "duration", "mass"):
         vals = pd.to_numeric(df[col], errors="coerce").to_numpy(float)
-        bad = ~np.isfinite(vals)
-        if bad.any():
-            pos = int(np.flatnonzero(bad)[0])
-            raise SchemaError(f"{source}: {_row_label(df, pos)}: column {col!r} is NaN or not a finite number")
+        reject_rows(~np.isfinite(vals),
+                    lambda pos: f"{source}: {_row_label(df, pos)}: column {col!r} is NaN or not a finite number")
         df[col] = vals
-    if (df["duration"] < 0).any():
-        pos = int(np.flatnonzero(df["duration"].to_numpy() < 0)[0])
-        raise SchemaError(
-            f"{source}: {_row_label(df, pos)}: column 'duration' is negative ({float(df['duration'].iloc[pos])!r})"
-        )
+    reject_rows(df["duration"].to_numpy() < 0, lambda pos: f"{source}: {_row_label(df, pos)}: column 'duration' is "
+                f"negative ({float(df['duration'].iloc[pos])!r})")
     if "censored" in df.columns:
         cens = df["censored"]
         if cens.dtype != bool:
-            if cens.isna().any() or not cens.isin([0, 1, True, False]).all():
-                pos = int(np.flatnonzero(~cens.isin([0, 1, True, False]).to_numpy() | cens.isna().to_numpy())[0])
-                raise SchemaError(f"{source}: {_row_label(df, pos)}: column 'censored' must be boolean")
+            reject_rows(~cens.isin([0, 1, True, False]).to_numpy() | cens.isna().to_numpy(),
+                        lambda pos: f"{source}: {_row_label(df, pos)}: column 'censored' must be boolean")
             cens = cens.astype(bool)
         df["censored"] = cens.to_numpy(bool)
     else:
@@ -164,33 +151,17 @@ def validate_events(events: pd.DataFrame, *, source: str = "events") -> pd.DataF
     last[:-1] = fid[1:] != fid[:-1]
     # segments are numbered 0, 1, 2, ... within each flow
     expected = np.arange(len(df)) - np.maximum.accumulate(np.where(first, np.arange(len(df)), 0))
-    bad = seg != expected
-    if bad.any():
-        pos = int(np.flatnonzero(bad)[0])
-        raise SchemaError(
-            f"{source}: {_row_label(df, pos)}: segments of a flow must be numbered 0, 1, 2, ... "
-            f"without gaps or duplicates (expected segment {expected[pos]})"
-        )
+    reject_rows(seg != expected, lambda pos: f"{source}: {_row_label(df, pos)}: segments of a flow must be numbered "
+                f"0, 1, 2, ... without gaps or duplicates (expected segment {expected[pos]})")
     want = np.where(seg % 2 == 0, "flow", "pause")
-    bad = df["kind"].to_numpy() != want
-    if bad.any():
-        pos = int(np.flatnonzero(bad)[0])
-        raise SchemaError(
-            f"{source}: {_row_label(df, pos)}: kind must alternate flow, pause, flow, ... "
-            f"(segment {seg[pos]} should be {plain(want[pos])!r})"
-        )
+    reject_rows(df["kind"].to_numpy() != want, lambda pos: f"{source}: {_row_label(df, pos)}: kind must alternate "
+                f"flow, pause, flow, ... (segment {seg[pos]} should be {plain(want[pos])!r})")
     cens = df["censored"].to_numpy()
-    bad = cens & ~last
-    if bad.any():
-        pos = int(np.flatnonzero(bad)[0])
-        raise SchemaError(f"{source}: {_row_label(df, pos)}: only the last segment of a flow can be censored")
-    bad = last & ~cens & (df["kind"].to_numpy() == "pause")
-    if bad.any():
-        pos = int(np.flatnonzero(bad)[0])
-        raise SchemaError(
-            f"{source}: {_row_label(df, pos)}: a flow that is not censored must end with a 'flow' segment "
-            "(its permanent clog follows it)"
-        )
+    reject_rows(cens & ~last,
+                lambda pos: f"{source}: {_row_label(df, pos)}: only the last segment of a flow can be censored")
+    reject_rows(last & ~cens & (df["kind"].to_numpy() == "pause"),
+                lambda pos: f"{source}: {_row_label(df, pos)}: a flow that is not censored must end with a 'flow' "
+                            "segment (its permanent clog follows it)")
     cols = list(EVENT_COLUMNS) + ["censored"] + [c for c in df.columns if c not in EVENT_COLUMNS and c != "censored"]
     return df[cols]
 
@@ -336,9 +307,8 @@ def _as_series_list(series, flow_id, offsets, source):
         if "frame" in df.columns:
             df = df.sort_values(["flow_id", "frame"], kind="stable")
         fid = pd.to_numeric(df["flow_id"], errors="coerce").to_numpy(float)
-        if not np.all(np.isfinite(fid)) or np.any(fid != np.round(fid)):
-            pos = int(np.flatnonzero(~np.isfinite(fid) | (fid != np.round(fid)))[0])
-            raise SchemaError(f"{source}: row {pos}: column 'flow_id' must be an integer")
+        reject_rows(~np.isfinite(fid) | (fid != np.round(fid)),
+                    lambda pos: f"{source}: row {pos}: column 'flow_id' must be an integer")
         fid = fid.astype(np.int64)
         if df is series and fid.size > 1 and np.any(np.diff(fid) < 0):
             order = np.argsort(fid, kind="stable")
@@ -350,13 +320,9 @@ def _as_series_list(series, flow_id, offsets, source):
             same = np.ones(fr.size, bool)
             same[1:] = fid[1:] == fid[:-1]
             same[0] = False
-            bad = same & (np.r_[np.nan, np.diff(fr)] != 1.0)
-            if bad.any():
-                pos = int(np.flatnonzero(bad)[0])
-                raise SchemaError(
-                    f"{source}: flow_id={fid[pos]}: frames must be consecutive (frame {fr[pos - 1]:g} is "
-                    f"followed by {fr[pos]:g})"
-                )
+            reject_rows(same & (np.r_[np.nan, np.diff(fr)] != 1.0),
+                        lambda pos: f"{source}: flow_id={fid[pos]}: frames must be consecutive (frame "
+                                    f"{fr[pos - 1]:g} is followed by {fr[pos]:g})")
         starts = np.flatnonzero(np.r_[True, fid[1:] != fid[:-1]]) if fid.size else np.zeros(0, np.int64)
         offs = np.r_[starts, fid.size].astype(np.int64)
         ids = fid[starts] if fid.size else np.zeros(0, np.int64)
@@ -469,11 +435,11 @@ def segment(series, segmentation: Segmentation | None = None, *, fps: float | No
                                       end_quiet=end_quiet, min_flow_mass=min_flow_mass)
     seg = definition.settings()
     mass, offs, ids = _as_series_list(series, flow_id, offsets, source)
-    bad = ~np.isfinite(mass)
-    if bad.any():
-        pos = int(np.flatnonzero(bad)[0])
+    def where(pos):
         i = int(np.searchsorted(offs, pos, side="right") - 1)
-        raise SchemaError(f"{source}: flow_id={ids[i]}: mass at frame {pos - offs[i]} is NaN or infinite")
+        return f"{source}: flow_id={ids[i]}: mass at frame {pos - offs[i]} is NaN or infinite"
+
+    reject_rows(~np.isfinite(mass), where)
     n = offs.size - 1
     if n == 0:
         return with_event_definition(validate_events(empty_events(censored=True), source=source), definition)

@@ -16,7 +16,7 @@ import pandas as pd
 
 from ..errors import DataFileError, SchemaError
 from ._tables import read_table, write_table
-from .._validate import plain
+from .._validate import plain, reject_rows
 
 __all__ = ["MASS_COLUMNS", "validate_mass", "read_mass", "write_mass"]
 
@@ -52,10 +52,9 @@ def validate_mass(mass: pd.DataFrame, *, source: str = "mass") -> pd.DataFrame:
         bad = ~np.isfinite(v)
         if col in ("flow_id", "frame"):
             bad |= v != np.round(v)
-        if bad.any():
-            pos = int(np.flatnonzero(bad)[0])
-            what = "an integer" if col in ("flow_id", "frame") else "a finite number"
-            raise SchemaError(f"{source}: row {pos}: column {col!r} must be {what}, got {plain(df[col].iloc[pos])!r}")
+        what = "an integer" if col in ("flow_id", "frame") else "a finite number"
+        reject_rows(bad, lambda pos: f"{source}: row {pos}: column {col!r} must be {what}, "
+                                     f"got {plain(df[col].iloc[pos])!r}")
         out[col] = v.astype(np.int64) if col in ("flow_id", "frame") else v
     df = pd.DataFrame(out)
     df = df.sort_values(["flow_id", "frame"], kind="stable")

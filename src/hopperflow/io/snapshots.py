@@ -32,7 +32,7 @@ import pandas as pd
 
 from ..errors import DataFileError, SchemaError
 from ._tables import write_table
-from .._validate import plain
+from .._validate import plain, reject_rows
 
 __all__ = ["SNAPSHOT_COLUMNS", "OUTCOMES", "read_snapshots", "validate_snapshots", "write_snapshots"]
 
@@ -101,25 +101,19 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
     for col in ("event_id", "frame", "particle"):
         raw = df[col]
         vals = pd.to_numeric(raw, errors="coerce").to_numpy(float)
-        bad = ~np.isfinite(vals) | (vals != np.round(vals))
-        if bad.any():
-            pos = int(np.flatnonzero(bad)[0])
-            raise SchemaError(f"{source}: {_row(df, pos)}: column {col!r} must be an integer, got {plain(raw.iloc[pos])!r}")
+        reject_rows(~np.isfinite(vals) | (vals != np.round(vals)),
+                    lambda pos: f"{source}: {_row(df, pos)}: column {col!r} must be an integer, got {plain(raw.iloc[pos])!r}")
         cols[col] = vals.astype(np.int64)
     for col in ("x", "y", "diameter"):
         raw = df[col]
         vals = pd.to_numeric(raw, errors="coerce").to_numpy(float)
         nan = np.isnan(vals)
         if nan.any():
-            bad = nan & raw.notna().to_numpy()
-            if bad.any():
-                pos = int(np.flatnonzero(bad)[0])
-                raise SchemaError(f"{source}: {_row(df, pos)}: column {col!r} must be a number, got {plain(raw.iloc[pos])!r}")
+            reject_rows(nan & raw.notna().to_numpy(),
+                        lambda pos: f"{source}: {_row(df, pos)}: column {col!r} must be a number, got {plain(raw.iloc[pos])!r}")
         cols[col] = vals
-    bad = cols["diameter"] <= 0
-    if bad.any():
-        pos = int(np.flatnonzero(bad)[0])
-        raise SchemaError(f"{source}: {_row(df, pos)}: column 'diameter' must be > 0, got {plain(cols['diameter'][pos])!r}")
+    reject_rows(cols["diameter"] <= 0, lambda pos: f"{source}: {_row(df, pos)}: column 'diameter' must be > 0, "
+                                                   f"got {plain(cols['diameter'][pos])!r}")
 
     # outcome as codes: 0 pause, 1 clog, -1 unknown
     if "outcome" in df.columns:
@@ -143,11 +137,9 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
     if dur_col is not None:
         raw = df[dur_col]
         vals = pd.to_numeric(raw, errors="coerce").to_numpy(float)
-        bad = (np.isnan(vals) & raw.notna().to_numpy()) | (vals < 0) | np.isinf(vals)
-        if bad.any():
-            pos = int(np.flatnonzero(bad)[0])
-            raise SchemaError(f"{source}: {_row(df, pos)}: column {dur_col!r} must be a finite number "
-                              f">= 0 s or empty, got {plain(raw.iloc[pos])!r}")
+        reject_rows((np.isnan(vals) & raw.notna().to_numpy()) | (vals < 0) | np.isinf(vals),
+                    lambda pos: f"{source}: {_row(df, pos)}: column {dur_col!r} must be a finite number "
+                                f">= 0 s or empty, got {plain(raw.iloc[pos])!r}")
         pdur = vals
     else:
         pdur = np.full(n, np.nan)
