@@ -275,3 +275,15 @@ def test_brownian_pause_step_has_the_first_passage_law(mu):
         else:
             want = stats.invgauss.cdf(t, mu=(d / mu) / (d * d / sig2), scale=d * d / sig2)
         assert abs(got - want) < 4 * np.sqrt(want * (1 - want) / n), (t, got, want)
+
+
+def test_result_reports_each_flows_status_and_definition():
+    from hopperflow.model.langevin import demo_params
+
+    res = simulate(demo_params(), 40, seed=5, t_max=1.5, first_flow=10)
+    st = res.status
+    assert list(st.index) == list(range(10, 50))
+    cens_ids = set(res.events.loc[res.events["censored"], "flow_id"])
+    assert set(st[st == "censored"].index) == cens_ids and 0 < len(cens_ids) < 40
+    assert (st == "censored").sum() == res.n_censored
+    assert res.event_definition.kind == "segmented"

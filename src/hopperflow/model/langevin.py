@@ -137,6 +137,9 @@ class LangevinResult:
         and with events="thresholds" x_stop and x_restart (m_L/s).
     params : LangevinParams
         The model.
+    censored : numpy.ndarray
+        Per flow (in ``flow_id`` order from ``first_flow``): True where the flow was cut by
+        ``t_max``; see :attr:`status`.
     """
 
     events: pd.DataFrame
@@ -145,6 +148,33 @@ class LangevinResult:
     n_steps: int
     settings: dict = field(default_factory=dict)
     params: LangevinParams | None = None
+    censored: np.ndarray | None = field(default=None, repr=False)
+
+    #: The values of :attr:`status`.
+    STATUSES = ("absorbed", "censored")
+
+    @property
+    def event_definition(self):
+        """The event definition of :attr:`events` (a Segmentation or Thresholds)."""
+        from ..segmentation import event_definition_from_dict
+
+        return event_definition_from_dict(self.settings["event_definition"])
+
+    @property
+    def status(self) -> pd.Series:
+        """Per flow, how its simulation ended: 'absorbed' (the flow is over: its permanent clog)
+        or 'censored' (cut by the time limit ``t_max``), indexed by ``flow_id``.
+
+        Examples
+        --------
+        >>> res = simulate(demo_params(), 3, seed=1, t_max=0.5)
+        >>> res.status.tolist()
+        ['censored', 'censored', 'censored']
+        """
+        first = int(self.settings.get("first_flow", 0))
+        flags = np.zeros(self.n_flows, bool) if self.censored is None else np.asarray(self.censored, bool)
+        return pd.Series(np.where(flags, "censored", "absorbed"), index=pd.RangeIndex(first, first + self.n_flows,
+                         name="flow_id"), name="status")
 
     def summary(self) -> dict:
         """p, tau_f, tau_p, m_f, mean_clog_time and their standard errors (see
@@ -443,6 +473,7 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
 
         bar = tqdm(total=n_flows, unit="flow", desc="simulate", disable=False)
     parts = []
+    cens_parts = []
     n_cens = 0
     n_steps = 0
     try:
@@ -468,6 +499,7 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
                 parts.append(_events_from_arrays(gid0, nseg, o_start, o_len, o_mass, diag[:, 1] != 0, fps,
                                                  extra=extra))
                 n_cens += int(np.count_nonzero(diag[:, 1]))
+                cens_parts.append(diag[:, 1] != 0)
                 n_steps += int(diag[:, 2].sum())
                 if writer is not None:
                     for i in range(n):
@@ -486,7 +518,7 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
     events = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
     with_event_definition(events, definition)
     return LangevinResult(events=events, n_flows=n_flows, n_censored=n_cens, n_steps=n_steps,
-                          settings=settings, params=params)
+                          settings=settings, params=params, censored=np.concatenate(cens_parts))
 
 
 from .reference import simulate_reference  # noqa: E402  (re-exported: the numpy reference)
