@@ -466,7 +466,7 @@ _SEG_ROWS = 32
 
 
 def _segment_arrays(mass, offs, seg, cap):
-    from .model import _kernels as K
+    from . import _segkernel as K
 
     n = offs.size - 1
     o_nseg = np.zeros(n, np.int64)
