@@ -17,7 +17,7 @@ import pandas as pd
 from .._validate import real
 from ..errors import ParameterError
 
-__all__ = ["LocateSettings", "locate_frame", "FEATURE_COLUMNS"]
+__all__ = ["LocateSettings", "locate_frame", "flat_field", "FEATURE_COLUMNS"]
 
 FEATURE_COLUMNS = ["frame", "x", "y", "size", "dt_radius", "area", "brightness", "edge"]
 
@@ -78,7 +78,8 @@ class LocateSettings:
         return max(1, int(self.min_separation * self.min_radius_px))
 
 
-def locate_frame(img: np.ndarray, settings: LocateSettings, *, frame: int = 0, offset=(0, 0)) -> pd.DataFrame:
+def locate_frame(img: np.ndarray, settings: LocateSettings, *, frame: int = 0, offset=(0, 0),
+                 gain: np.ndarray | None = None) -> pd.DataFrame:
     """Find the disks in one frame (or a region of interest of it).
 
     Parameters
@@ -90,6 +91,8 @@ def locate_frame(img: np.ndarray, settings: LocateSettings, *, frame: int = 0, o
         Frame number written into the ``frame`` column.
     offset : (int, int)
         (row, column) of ``img[0, 0]`` in the whole frame: added to the positions.
+    gain : 2-D array, optional
+        The lighting (:func:`flat_field`), the shape of ``img``: the frame is divided by it first.
 
     Returns
     -------
@@ -113,6 +116,8 @@ def locate_frame(img: np.ndarray, settings: LocateSettings, *, frame: int = 0, o
     from skimage.filters import threshold_otsu
 
     img = np.asarray(img, dtype=np.float32)
+    if gain is not None:
+        img = img / gain
     g = ndi.gaussian_filter(img, settings.smoothing) if settings.smoothing > 0 else img
     if settings.threshold is not None:
         thr = float(settings.threshold)
@@ -147,6 +152,13 @@ def locate_frame(img: np.ndarray, settings: LocateSettings, *, frame: int = 0, o
     xs = np.bincount(lab_k, weights=w * cc, minlength=n + 1)[1:] / wsum
     bright = np.bincount(lab_k, weights=img.ravel()[keep], minlength=n + 1)[1:] / np.maximum(area, 1)
     dtmax = dt[peaks[:, 0], peaks[:, 1]].astype(np.float64)       # a peak is its region's maximum
+    # apparent diameter at half of each disk's own level: uneven lighting scales a disk and its rim
+    # alike, so the half-level contour stays put where a global threshold would cut deeper into dim
+    # disks (background: the mean below the threshold)
+    bg = float(g[~mask].mean())
+    half = 0.5 * (bg + g[peaks[:, 0], peaks[:, 1]].astype(np.float64))
+    above = g.ravel()[keep] > np.r_[np.inf, half][lab_k]
+    a_half = np.bincount(lab_k[above], minlength=n + 1)[1:].astype(np.float64)
     border = np.zeros(n + 1, dtype=bool)
     for edge in (labels[0, :], labels[-1, :], labels[:, 0], labels[:, -1]):
         border[np.unique(edge)] = True
@@ -155,13 +167,57 @@ def locate_frame(img: np.ndarray, settings: LocateSettings, *, frame: int = 0, o
         "frame": np.full(n, frame, dtype=np.int64),
         "x": xs + offset[1],
         "y": ys + offset[0],
-        "size": 2.0 * dtmax + 1.0,
+        "size": 2.0 * np.sqrt(a_half / np.pi),
         "dt_radius": dtmax,
         "area": area,
         "brightness": bright,
         "edge": border[1:],
     })[ok]
     return out.reset_index(drop=True)
+
+
+def flat_field(frames, settings: LocateSettings) -> np.ndarray:
+    """The lighting of a static scene from a few frames: a smooth gain, median 1, to divide frames by.
+
+    In blocks of about two large diameters, the 95th percentile of the smoothed grey levels (the lit
+    bodies of the disks in that block), the largest over the frames (grains pass everywhere over
+    time); blocks that never hold a lit disk (below the floor, say) take the median of the others;
+    interpolated linearly between block centres.
+
+    Examples
+    --------
+    >>> yy, xx = np.mgrid[0:120, 0:200]
+    >>> light = 1.0 - 0.5 * xx / 200                   # half as bright on the right
+    >>> img = light * (20.0 + 200.0 * (((xx % 40) - 20) ** 2 + ((yy % 40) - 20) ** 2 < 15 ** 2))
+    >>> g = flat_field([img], LocateSettings(min_radius_px=12.0, max_radius_px=16.0))
+    >>> round(float(g[60, 10] / g[60, 190]), 1)     # the light's ratio there is 1.86; blocks of 64 px
+    1.7
+    """
+    from scipy import ndimage as ndi
+
+    frames = [np.asarray(f, dtype=np.float32) for f in frames]
+    h, w = frames[0].shape
+    bs = max(8, int(round(4 * settings.max_radius_px)))
+    nr, nc = max(1, -(-h // bs)), max(1, -(-w // bs))
+    level = np.zeros((nr, nc))
+    for f in frames:
+        g = ndi.gaussian_filter(f, settings.smoothing) if settings.smoothing > 0 else f
+        for i in range(nr):
+            for j in range(nc):
+                blk = g[i * bs:(i + 1) * bs, j * bs:(j + 1) * bs]
+                level[i, j] = max(level[i, j], float(np.percentile(blk, 95)))
+    lo = float(np.percentile(np.concatenate([f.ravel() for f in frames]), 5))
+    top = float(level.max())
+    lit = level - lo > 0.35 * (top - lo)
+    if not lit.any():
+        return np.ones((h, w), dtype=np.float32)
+    level = np.where(lit, level, np.median(level[lit]))
+    # block values at block centres -> every pixel (linear, held constant beyond the outer centres)
+    rr = (np.arange(h) + 0.5) / bs - 0.5
+    cc = (np.arange(w) + 0.5) / bs - 0.5
+    R, C = np.meshgrid(np.clip(rr, 0, nr - 1), np.clip(cc, 0, nc - 1), indexing="ij")
+    field = ndi.map_coordinates(level, [R, C], order=1, mode="nearest")
+    return (field / np.median(field)).astype(np.float32)
 
 
 def _split(mask, dt, peaks):

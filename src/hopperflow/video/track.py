@@ -38,7 +38,7 @@ from .._validate import real
 from ..errors import DataFileError, HopperflowError, ParameterError
 from ._io import VideoSource, open_video
 from .classify import SizeClassifier
-from .locate import LocateSettings, locate_frame
+from .locate import LocateSettings, flat_field, locate_frame
 
 __all__ = ["track_video", "TrackResult", "roi_around_outlet", "parts_dir"]
 
@@ -108,11 +108,11 @@ def parts_dir(out) -> Path:
     return out.with_name(f".{out.name}.parts")
 
 
-def _locate_chunk(src: VideoSource, a: int, b: int, roi, settings: LocateSettings) -> pd.DataFrame:
+def _locate_chunk(src: VideoSource, a: int, b: int, roi, settings: LocateSettings, gain=None) -> pd.DataFrame:
     parts = []
     for i in range(a, b):
         img = src.read(i, roi)
-        parts.append(locate_frame(img, settings, frame=i, offset=(roi[0], roi[2])))
+        parts.append(locate_frame(img, settings, frame=i, offset=(roi[0], roi[2]), gain=gain))
     src.close()
     parts = [p for p in parts if len(p)]
     if not parts:
@@ -141,7 +141,7 @@ def track_video(video, out, *, pixel_scale: float, diameters=(6.0, 7.4, 8.6), fp
                 below: float | None = None, frames: tuple[int, int] | None = None,
                 search_range: float | None = None, memory: int = 3, processes: int | None = None,
                 chunk_frames: int | None = None, smoothing: float = 1.0, threshold: float | None = None,
-                progress: bool = False, keep_parts: bool = False) -> TrackResult:
+                flatten: bool = True, progress: bool = False, keep_parts: bool = False) -> TrackResult:
     """Track a video of disks into a tracks table (Parquet or CSV) in mm with a diameter per row.
 
     Parameters
@@ -178,6 +178,10 @@ def track_video(video, out, *, pixel_scale: float, diameters=(6.0, 7.4, 8.6), fp
         between 10 and 200.
     smoothing, threshold
         Locating settings (see :class:`hopperflow.video.locate.LocateSettings`).
+    flatten : bool
+        Divide every frame by the lighting estimated from the sample frames
+        (:func:`hopperflow.video.locate.flat_field`), so that dim disks in a dark corner are found
+        and sized like the others.
     progress : bool
         Progress bars.
     keep_parts : bool
@@ -228,8 +232,10 @@ def track_video(video, out, *, pixel_scale: float, diameters=(6.0, 7.4, 8.6), fp
                               threshold=threshold)
     # calibration sample before anything is written: a wrong pixel scale or an empty region fails here
     probe = np.unique(np.linspace(a, b - 1, num=min(12, b - a)).round().astype(int))
-    sample = pd.concat([locate_frame(src.read(int(i), roi_px), settings, frame=int(i), offset=(roi_px[0], roi_px[2]))
-                        for i in probe], ignore_index=True)
+    probe_frames = [src.read(int(i), roi_px) for i in probe]
+    gain = flat_field(probe_frames, settings) if flatten else None      # the lighting, from the same frames
+    sample = pd.concat([locate_frame(img, settings, frame=int(i), offset=(roi_px[0], roi_px[2]), gain=gain)
+                        for i, img in zip(probe, probe_frames)], ignore_index=True)
     inner = sample[~sample["edge"]] if (~sample["edge"]).any() else sample
     if len(inner) == 0:
         raise ParameterError(f"{video}: no grain found in the region of interest (rows {roi_px[0]}:{roi_px[1]}, "
@@ -240,7 +246,8 @@ def track_video(video, out, *, pixel_scale: float, diameters=(6.0, 7.4, 8.6), fp
     # stage 1: locate, chunk by chunk, resumable
     pdir = parts_dir(out)
     ident = {"format": PARTS_FORMAT, "video": _video_identity(Path(video)), "n_frames": n_all, "shape": list(src.shape),
-             "frames": [a, b], "roi": list(roi_px), "settings": asdict(settings), "chunk_frames": int(chunk_frames)}
+             "frames": [a, b], "roi": list(roi_px), "settings": asdict(settings), "chunk_frames": int(chunk_frames),
+             "flatten": bool(flatten)}
     created = False
     if pdir.exists():
         try:
@@ -265,7 +272,7 @@ def track_video(video, out, *, pixel_scale: float, diameters=(6.0, 7.4, 8.6), fp
     # stages 1 and 3 together: workers locate chunks, this process links them in order as they come
     linker = _StreamLinker(s, search_range, memory, pdir)
     try:
-        _run_chunks(src, chunks, todo, roi_px, settings, n_proc, name, progress, linker)
+        _run_chunks(src, chunks, todo, roi_px, settings, n_proc, name, progress, linker, gain)
     except HopperflowError:
         # bad input (a frame that cannot be decoded): nothing of this run is kept
         if created:
@@ -319,7 +326,7 @@ def _bar(on, total, desc):
     return _progress(on, total, desc)
 
 
-def _run_chunks(src, chunks, todo, roi_px, settings, n_proc, name, progress, linker):
+def _run_chunks(src, chunks, todo, roi_px, settings, n_proc, name, progress, linker, gain):
     """Locate the chunks in ``todo`` (in workers when there are several), link all chunks in order."""
     total = sum(e - c for c, e in chunks)
     nxt = 0
@@ -336,7 +343,7 @@ def _run_chunks(src, chunks, todo, roi_px, settings, n_proc, name, progress, lin
         feed(bar)
         if n_proc == 1 or len(todo) <= 1:
             for c, e in todo:
-                _write_parquet_atomic(_locate_chunk(src, c, e, roi_px, settings), name(c))
+                _write_parquet_atomic(_locate_chunk(src, c, e, roi_px, settings, gain), name(c))
                 feed(bar)
             return
         import multiprocessing as mp
@@ -348,7 +355,7 @@ def _run_chunks(src, chunks, todo, roi_px, settings, n_proc, name, progress, lin
             pending = {}
             it = iter(todo)
             for c, e in it:
-                pending[pool.submit(_locate_chunk, src, c, e, roi_px, settings)] = (c, e)
+                pending[pool.submit(_locate_chunk, src, c, e, roi_px, settings, gain)] = (c, e)
                 if len(pending) >= 2 * n_proc:
                     break
             while pending:
@@ -358,7 +365,7 @@ def _run_chunks(src, chunks, todo, roi_px, settings, n_proc, name, progress, lin
                     _write_parquet_atomic(fut.result(), name(c))
                     nxt_chunk = next(it, None)
                     if nxt_chunk is not None:
-                        pending[pool.submit(_locate_chunk, src, nxt_chunk[0], nxt_chunk[1], roi_px, settings)] = nxt_chunk
+                        pending[pool.submit(_locate_chunk, src, nxt_chunk[0], nxt_chunk[1], roi_px, settings, gain)] = nxt_chunk
                 feed(bar)
         feed(bar)
 
@@ -466,16 +473,18 @@ class _StreamLinker:
 def _classify_and_write(files, clf, out, memory):
     """Give each track the class its frames vote for and write the tracks file atomically."""
     k = len(clf.diameters)
-    lpc = [f"lp{j}" for j in range(k)]
     vote_parts = []
     for p in files:
         f = pd.read_parquet(p, columns=["particle", "size", "edge"])
         lp = np.maximum(clf.log_proba(f["size"].to_numpy()), VOTE_FLOOR) if len(f) else np.zeros((0, k))
-        w = np.where(f["edge"].to_numpy(), 0.2, 1.0)[:, None]            # a cut-off disk votes less
-        vote_parts.append(pd.DataFrame(lp * w, columns=lpc).groupby(f["particle"].to_numpy()).sum())
-    V = pd.concat(vote_parts).groupby(level=0).sum() if vote_parts else pd.DataFrame(columns=lpc, dtype=float)
+        edge = f["edge"].to_numpy()
+        # a disk cut by the region's border looks smaller: it votes only in tracks that have no other frame
+        cols = np.hstack([lp * ~edge[:, None], lp * edge[:, None], (~edge)[:, None]])
+        vote_parts.append(pd.DataFrame(cols).groupby(f["particle"].to_numpy()).sum())
+    V = pd.concat(vote_parts).groupby(level=0).sum() if vote_parts else pd.DataFrame(np.zeros((0, 2 * k + 1)))
     pids = V.index.to_numpy()
-    Vm = V.to_numpy(dtype=float)
+    Va = V.to_numpy(dtype=float)
+    Vm = np.where(Va[:, 2 * k:] > 0, Va[:, :k], Va[:, k:2 * k]) if len(pids) else np.zeros((0, k))
     cls = Vm.argmax(axis=1) if len(pids) else np.zeros(0, dtype=int)
     post = np.exp(Vm - Vm.max(axis=1, keepdims=True)) if len(pids) else Vm
     conf = (post[np.arange(len(pids)), cls] / post.sum(axis=1)) if len(pids) else np.zeros(0)
