@@ -328,7 +328,7 @@ class QSDResult(_Density):
 
     @property
     def decay_time(self) -> float:
-        """1/|lambda_1|, s."""
+        """``1/|lambda_1|``, s."""
         return -1.0 / self.eigenvalue
 
 

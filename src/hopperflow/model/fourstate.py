@@ -62,8 +62,9 @@ class FourStateModel:
     The number of pauses before the clog is geometric, P(N) = (1-p)^N p (Eq. 3).  The clogging
     time T is the sum of N + 1 flow and N pause durations; over the whole ensemble its density
     is the double exponential of Eq. 4,
-    p_T(t) = c/tau_+ exp(-t/tau_+) + (1-c)/tau_- exp(-t/tau_-), where 1/tau_+ < 1/tau_- are the
-    roots of tau_f tau_p s^2 - (tau_f + tau_p) s + p = 0 and ``c`` is the weight of the slow term.
+    ``p_T(t) = c/tau_+ exp(-t/tau_+) + (1-c)/tau_- exp(-t/tau_-)``, where ``1/tau_+ < 1/tau_-`` are
+    the roots of ``tau_f tau_p s^2 - (tau_f + tau_p) s + p = 0`` and ``c`` is the weight of the slow
+    term.
 
     Examples
     --------
