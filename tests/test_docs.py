@@ -25,7 +25,55 @@ def test_every_command_has_a_current_page(name):
     assert page.read_text() == _generator().page(cli, name), f"docs/commands/{name}.md is stale: run tools/gen_command_docs.py"
 
 
-def test_docs_name_the_formats_and_derivations():
-    for name in ("fourstate.md", "langevin.md", "fokker_planck.md", "pipeline.md", "formats.md", "arches.md",
-                 "dem.md", "calibration.md", "index.md"):
-        assert (ROOT / "docs" / name).stat().st_size > 500, name
+USER_PAGES = sorted((ROOT / "docs").glob("*.md")) + [ROOT / "README.md"]
+
+
+def _resolve(dotted: str):
+    import importlib
+
+    parts = dotted.split(".")
+    for cut in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:cut]))
+        except ModuleNotFoundError:
+            continue
+        for attr in parts[cut:]:
+            obj = getattr(obj, attr)
+        return obj
+    raise ImportError(dotted)
+
+
+@pytest.mark.parametrize("page", USER_PAGES, ids=lambda p: p.name)
+def test_pages_link_to_files_that_exist(page):
+    import re
+
+    text = page.read_text()
+    for target in re.findall(r"\]\(([^)#\s]+)\)", text):
+        if "://" in target:
+            continue
+        assert (page.parent / target).exists(), f"{page.name}: link to {target} which does not exist"
+    for path in re.findall(r"`((?:benchmarks|tests|tools|examples|docs|src/hopperflow)/[\w./-]+\.(?:py|md|toml|rst|ipynb))`",
+                           text):
+        if any(c.isupper() for c in Path(path).stem) and Path(path).stem.isupper():
+            continue  # a placeholder such as NAME.toml
+        assert (ROOT / path).exists(), f"{page.name}: names {path}, which does not exist"
+
+
+@pytest.mark.parametrize("page", USER_PAGES, ids=lambda p: p.name)
+def test_pages_name_code_that_exists(page):
+    import re
+
+    for name in sorted(set(re.findall(r"`(hopperflow(?:\.[A-Za-z_]\w*)+)", page.read_text()))):
+        try:
+            _resolve(name)
+        except (ImportError, AttributeError) as exc:
+            raise AssertionError(f"{page.name}: `{name}` does not exist ({exc})") from None
+
+
+@pytest.mark.parametrize("page", [p for p in USER_PAGES if p.name != "DEVELOPING.md"], ids=lambda p: p.name)
+def test_user_pages_hold_no_development_notes(page):
+    import re
+
+    text = page.read_text()
+    for pattern in (r"\bissue \d+", r"issue is silent", r"\(a review measurement\)"):
+        assert not re.search(pattern, text, re.I), f"{page.name}: development note {pattern!r}"
