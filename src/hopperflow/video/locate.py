@@ -3,9 +3,10 @@
 Lit disks on a dark background: the smoothed frame is thresholded (Otsu), the distance transform
 of the foreground peaks at each disk's centre at about its radius even where disks touch, its
 local maxima seed a watershed that splits touching disks along their necks, and each region gives
-a centre (its centroid), two size measures (the distance transform's maximum and the region's area)
-and a brightness.  Regions that touch the border of the region of interest are flagged (their
-disk may be cut off).
+a centre (its centroid), size measures (the diameter of its part above half the disk's own level,
+the distance transform's maximum, the area) and a brightness.  Regions that touch the border of
+the region of interest are flagged (their disk may be cut off).  :func:`flat_field` estimates the
+lighting of a static scene, to divide frames by.
 """
 from __future__ import annotations
 
@@ -99,7 +100,8 @@ def locate_frame(img: np.ndarray, settings: LocateSettings, *, frame: int = 0, o
     pandas.DataFrame
         ``frame, x, y, size, dt_radius, area, brightness, edge``: ``x, y`` the centre in pixels of
         the whole frame (column, row; pixel centres at integers), ``size`` the apparent diameter in
-        pixels (twice the distance transform's maximum, plus one pixel), ``dt_radius`` that maximum,
+        pixels (of the region's part above half the disk's own level), ``dt_radius`` the distance
+        transform's maximum,
         ``area`` the region's area (pixels), ``brightness`` its mean grey level, ``edge`` whether it
         touches the image border.
 
