@@ -10,7 +10,11 @@ Prints, in one run:
    per step as the reference) and with the default scheme, on 1 and 2 threads, beside numpy;
 3. with ``--convergence``: p, tau_F, tau_P and <T> of the default scheme at dt, dt/2, dt/4 and of
    Euler-Maruyama at several steps;
-4. with ``--sensitivity``: how p, tau_F, tau_P react to the segmentation thresholds.
+4. with ``--sensitivity``: how p, tau_F, tau_P react to the segmentation thresholds;
+5. with ``--whole-process``: the wall time of the command ``hopperflow simulate`` for 20,000 flows
+   as a user starts it from the shell (interpreter start, imports, compiled-kernel cache load,
+   simulation, writing the event table) beside the numpy reference's simulation alone at the
+   step it needs for the same accuracy (target: at least 5x).
 
 Run as ``python benchmarks/bench_langevin.py [--flows N] [--convergence] [--sensitivity]``.
 """
@@ -30,6 +34,32 @@ from hopperflow.io.series import open_series
 from hopperflow.model.langevin import default_step, demo_params, simulate, simulate_reference
 
 KEYS = ("p", "tau_f", "tau_p", "mean_clog_time")
+
+
+def whole_process(preset, params, ref_dt, n_flows=20_000, repeats=3):
+    import subprocess
+    import sys
+
+    exe = Path(sys.executable).with_name("hopperflow")
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [str(exe), "simulate", "--preset", preset, "--flows", str(n_flows), "--seed", "1",
+               "--no-progress", "--out", str(Path(tmp) / "ev.parquet")]
+        subprocess.run(cmd, check=True, capture_output=True)  # compile into the cache once
+        walls = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True)
+            walls.append(time.perf_counter() - t)
+    simulate_reference(params, 20, seed=0, dt=1e-3)
+    refs = []
+    for _ in range(max(1, repeats - 1)):
+        t = time.perf_counter()
+        simulate_reference(params, n_flows, seed=2, dt=ref_dt)
+        refs.append(time.perf_counter() - t)
+    print(f"== whole process, {n_flows} flows (best of {repeats}) ==")
+    print(f"`hopperflow simulate` from the shell: {min(walls):.2f} s wall (median {np.median(walls):.2f} s)")
+    print(f"numpy EM reference (dt={ref_dt:.2e} s), simulation only: {min(refs):.2f} s")
+    print(f"ratio: {min(refs) / min(walls):.1f}x (target 5x)")
 
 
 def _fmt(s):
@@ -173,6 +203,7 @@ def main():
     ap.add_argument("--sensitivity", action="store_true")
     ap.add_argument("--memory", type=int, default=0, help="also run this many flows and report peak memory")
     ap.add_argument("--skip-timing", action="store_true")
+    ap.add_argument("--whole-process", action="store_true", help="time the shell command against the reference")
     ap.add_argument("--preset", default="paper-D3.86",
                     help="parameter preset (falls back to demo_params() if it does not exist)")
     args = ap.parse_args()
@@ -191,6 +222,8 @@ def main():
         convergence(params, args.convergence_flows)
     if args.sensitivity:
         sensitivity(params, 3000)
+    if args.whole_process:
+        whole_process(args.preset if args.preset in preset_names() else "paper-D3.86", params, ref_dt)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ from .errors import ParameterError, SchemaError
 from ._validate import plain, reject_rows
 
 __all__ = ["EVENT_COLUMNS", "KINDS", "validate_events", "empty_events", "segment",
-           "flow_rate", "event_definition", "with_event_definition", "Segmentation", "DEFAULT_W_ZERO", "DEFAULT_MIN_PAUSE", "DEFAULT_END_QUIET", "DEFAULT_MIN_FLOW_MASS"]
+           "flow_rate", "event_definition", "with_event_definition", "flow_ends", "Segmentation", "DEFAULT_W_ZERO", "DEFAULT_MIN_PAUSE", "DEFAULT_END_QUIET", "DEFAULT_MIN_FLOW_MASS"]
 
 #: The required columns of an event table, in order.
 EVENT_COLUMNS: tuple[str, ...] = ("flow_id", "segment", "kind", "start", "duration", "mass")
@@ -210,6 +210,29 @@ def event_definition(events: pd.DataFrame):
     """
     d = getattr(events, "attrs", {}).get(METADATA_KEY)
     return None if d is None else event_definition_from_dict(d)
+
+
+def flow_ends(events: pd.DataFrame, *, kind: str | None = None) -> pd.Series:
+    """When each flow's last segment ends, s since the flow's start, indexed by ``flow_id``.
+
+    Parameters
+    ----------
+    events : pandas.DataFrame
+        An event table (ordered by ``flow_id, segment``, as :func:`validate_events` returns it).
+    kind : {'flow', 'pause'}, optional
+        Only segments of this kind: ``kind='flow'`` gives the end of the last flow segment, which
+        for a complete flow is the start of its permanent clog.
+
+    Examples
+    --------
+    >>> ev = pd.DataFrame({"flow_id": [0, 0, 0], "segment": [0, 1, 2], "kind": ["flow", "pause", "flow"],
+    ...                    "start": [0.0, 1.0, 2.0], "duration": [1.0, 1.0, 0.5], "mass": [9.0, 0.0, 4.0]})
+    >>> flow_ends(ev).tolist()
+    [2.5]
+    """
+    ev = events if kind is None else events[events["kind"] == kind]
+    last = ev.groupby("flow_id", sort=True)[["start", "duration"]].last()
+    return (last["start"] + last["duration"]).rename("end")
 
 
 def with_event_definition(events: pd.DataFrame, definition) -> pd.DataFrame:

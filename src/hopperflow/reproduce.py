@@ -115,6 +115,7 @@ def pipeline_on_series(series_path, *, segmentation=None, progress: bool = False
     x_samples : numpy.ndarray
         The model's instantaneous flow rate x (m_L/s) at the same frames.
     """
+    from .events import flow_ends
     from .io.series import open_series
     from .pipeline.analyze import mass_to_events
     from .pipeline.stats import flow_rate_samples
@@ -129,8 +130,7 @@ def pipeline_on_series(series_path, *, segmentation=None, progress: bool = False
             parts.append(ev)
             w_samples.append(flow_rate_samples(mass, sf.fps, events=ev))
             # frames from the start to the clog (the end of the last segment), as for W
-            last = ev.groupby("flow_id", sort=False).agg(start=("start", "last"), duration=("duration", "last"))
-            end = (last["start"] + last["duration"]).reindex(ids).to_numpy()
+            end = flow_ends(ev).reindex(ids).to_numpy()
             n_keep = np.minimum(np.diff(off), np.round(end * sf.fps).astype(np.int64))
             keep = np.arange(x.size) - np.repeat(off[:-1], np.diff(off)) < np.repeat(n_keep, np.diff(off))
             x_samples.append(np.asarray(x, float)[keep])

@@ -131,7 +131,7 @@ class Prediction:
 
 def _series_backflow(params, n, seed, segmentation, t_max, n_threads=None):
     """W of the frames before the clog of ``n`` simulated flows (a small series run)."""
-    from ..events import flow_rate
+    from ..events import flow_ends, flow_rate
     from ..io.series import open_series
     from .langevin import simulate
 
@@ -140,7 +140,7 @@ def _series_backflow(params, n, seed, segmentation, t_max, n_threads=None):
         res = simulate(params, n, seed=seed, segmentation=segmentation, t_max=t_max, series_path=path,
                        n_threads=n_threads)
         ev = res.events
-        end = (ev["start"] + ev["duration"]).groupby(ev["flow_id"]).max()
+        end = flow_ends(ev)
         ws = []
         with open_series(path) as s:
             for ids, off, m, _, _ in s.iter_chunks():

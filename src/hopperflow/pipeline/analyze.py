@@ -542,10 +542,8 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
 def _warn_motion_after_clog(mass, ev, fps, *, w_zero, end_quiet, tol, report, source):
     """Warn about flows whose series moves again after the flow is over (an uncut recording)."""
     l_end = int(np.ceil(end_quiet * fps - 1e-9))
-    fl = ev[(ev["kind"] == "flow")]
     cens = ev.groupby("flow_id")["censored"].any()
-    last = fl.groupby("flow_id").last()
-    ends = ((last["start"] + last["duration"]) * fps).round().astype(np.int64) + l_end
+    ends = (_events.flow_ends(ev, kind="flow") * fps).round().astype(np.int64) + l_end
     fid = mass["flow_id"].to_numpy()
     brk = np.flatnonzero(fid[1:] != fid[:-1]) + 1
     m = mass["mass"].to_numpy()

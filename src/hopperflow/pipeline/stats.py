@@ -21,7 +21,7 @@ import pandas as pd
 from scipy import stats as _st
 
 from ..errors import SchemaError
-from ..events import flow_rate, validate_events
+from ..events import flow_ends, flow_rate, validate_events
 
 __all__ = ["OutletStatistics", "flow_statistics", "flow_totals", "flow_rate_samples", "flow_rate_histogram",
            "flow_rate_histograms", "fokker_planck_fit", "SensitivityReport", "threshold_sensitivity",
@@ -283,8 +283,7 @@ def flow_rate_samples(mass: pd.DataFrame, fps: float, *, events: pd.DataFrame | 
     ends = None
     if events is not None:
         ev = validate_events(events)
-        last = ev[ev["kind"] == "flow"].groupby("flow_id").last()
-        ends = (last["start"] + last["duration"]).to_dict()
+        ends = flow_ends(ev, kind="flow").to_dict()
     parts = []
     for s, e in zip(s_all, e_all):
         w = flow_rate(m[s:e], fps)
