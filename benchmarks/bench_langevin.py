@@ -166,7 +166,7 @@ def sensitivity(params, n_flows):
     print(f"== segmentation sensitivity ({n_flows} flows, one simulation re-segmented) ==")
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "s.h5"
-        simulate(params, n_flows, seed=5, series_path=path)
+        simulate(params, n_flows, seed=5, series=path)
         with open_series(path) as sf:
             base = dict(w_zero=4.0, min_pause=0.1, min_flow_mass=3.0)
             for key, values in (("w_zero", (1.0, 2.0, 4.0, 8.0, 16.0)), ("min_pause", (0.02, 0.05, 0.1, 0.2, 0.4)),

@@ -116,7 +116,7 @@ def test_closed_chain_analyze_stats_calibrate_simulate_stats(capsys, tmp_path):
     """Synthetic laboratory data from known parameters: the chain closes on its own statistics."""
     truth = hf.model.langevin.demo_params()
     series = tmp_path / "lab.h5"
-    hf.simulate(truth, 12_000, seed=2024, series_path=series)
+    hf.simulate(truth, 12_000, seed=2024, series=series)
     with hf.open_series(series) as sf:
         parts = []
         for ids, off, m, _, _ in sf.iter_chunks():

@@ -122,7 +122,7 @@ def test_series_path_gives_the_same_events(tmp_path, monkeypatch):
     monkeypatch.setattr(langevin, "_FRAME_CAP", 200)  # also exercise the long-flow re-run
     path = tmp_path / "s.h5"
     fast = simulate(P, 30, seed=3)
-    slow = simulate(P, 30, seed=3, series_path=path)
+    slow = simulate(P, 30, seed=3, series=path)
     pd.testing.assert_frame_equal(fast.events, slow.events)
     with open_series(path) as sf:
         assert sf.n_flows == 30 and sf.fps == 130.0

@@ -84,7 +84,7 @@ def test_plot_trajectory_from_simulation_and_series(tmp_path):
     assert main(["plot-trajectory", "--params", str(p), "--flows", "20", "--out", str(png)]) == 0
     assert png.stat().st_size > 1000
     h5 = tmp_path / "s.h5"
-    simulate(demo_params(), 10, seed=2, series_path=h5)
+    simulate(demo_params(), 10, seed=2, series=h5)
     svg = tmp_path / "fig.svg"
     assert main(["plot-trajectory", "--series", str(h5), "--flow", "3", "--out", str(svg)]) == 0
     assert main(["plot-trajectory", "--series", str(h5), "--flow", "30", "--out", str(svg)]) == 2

@@ -49,7 +49,7 @@ def test_switching_is_right_when_rate_times_dt_is_large(tmp_path):
     q = P.replace(r0=400.0, r1=600.0)
     dt = 4e-3
     path = tmp_path / "s.h5"
-    simulate(q, 150, seed=41, dt=dt, series_path=path)
+    simulate(q, 150, seed=41, dt=dt, series=path)
     with open_series(path) as sf:
         ys = []
         for i in range(sf.n_flows):
@@ -68,7 +68,7 @@ def test_fast_switching_pause_count_is_geometric(tmp_path):
     # gamma_1 = r1 x/x0 may switch y to 0 and turn the pause into a clog.
     q = P.replace(r0=100.0, r1=150.0)
     path = tmp_path / "s.h5"
-    res = simulate(q, 2500, seed=51, series_path=path)
+    res = simulate(q, 2500, seed=51, series=path)
     ev = res.events
     n = ev.groupby("flow_id")["kind"].apply(lambda k: int((k == "pause").sum())).to_numpy()
     p_hat = 1.0 / (1.0 + n.mean())
@@ -125,7 +125,7 @@ def test_quasi_stationary_start_draws_from_the_flowing_part_of_the_qsd(tmp_path)
     frac1 = m1.sum() / tot
     path = tmp_path / "s.h5"
     n = 2000
-    simulate(P, n, seed=71, start="qsd", series_path=path, t_max=0.02)
+    simulate(P, n, seed=71, start="qsd", series=path, t_max=0.02)
     with open_series(path) as sf:
         x0 = np.array([sf.flow(i).x[0] for i in range(n)])
         y0 = np.array([sf.flow(i).y[0] for i in range(n)])

@@ -218,7 +218,7 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     # 1-2: the main outlet through the experiment pipeline ---------------------------------------
     t0 = time.perf_counter()
     main_series = work / "series_D3.86.h5"
-    sim = simulate(params, flows, seed=seeds[0], series_path=main_series, progress=progress, segmentation=segmentation)
+    sim = simulate(params, flows, seed=seeds[0], series=main_series, progress=progress, segmentation=segmentation)
     timings["simulate"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     events, w_main, x_main = pipeline_on_series(main_series, segmentation=segmentation, progress=progress)
@@ -296,7 +296,7 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
             w, x = w_main, x_main
         else:
             path = work / f"series_D{D:g}.h5"
-            simulate(params_at_outlet(params, D, a=law_a), n_other, seed=seeds[k + 1], series_path=path,
+            simulate(params_at_outlet(params, D, a=law_a), n_other, seed=seeds[k + 1], series=path,
                      segmentation=segmentation)
             _, w, x = pipeline_on_series(path, segmentation=segmentation)
         hists_x.append(_histogram(x, bins))

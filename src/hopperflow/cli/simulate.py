@@ -59,7 +59,7 @@ def simulate_cmd(params, n_flows, seed, dt, t_max, scheme, start, definition, de
     _check_output(out, _EVENT_SUFFIXES, "event-table")
     if series is not None:
         _check_output(Path(series), None, "series")
-    res = simulate(params, n_flows, seed=seed, dt=dt, t_max=t_max, scheme=scheme, series_path=series,
+    res = simulate(params, n_flows, seed=seed, dt=dt, t_max=t_max, scheme=scheme, series=series,
                    n_threads=threads, start=start, events=definition,
                    progress=sys.stderr.isatty() if progress is None else progress)
     events = definition.kind if definition.kind == "thresholds" else "segments"
@@ -113,7 +113,7 @@ def plot_trajectory_cmd(series, params_path, preset, n_flows, seed, index, out):
         params = load_params(params_path, preset)
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "series.h5"
-            simulate(params, n_flows, seed=seed, series_path=path)
+            simulate(params, n_flows, seed=seed, series=path)
             fig = plot_series_trajectory(path, index)
     else:
         if params_path is not None or preset is not None:

@@ -320,7 +320,8 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
              series_path=None, first_flow: int = 0,
              chunk_size: int | None = None, n_threads: int | None = None, progress: bool = False,
              start: str = "x0", events="segments", x_stop: float | None = None,
-             x_restart: float | None = None, segmentation: Segmentation | None = None) -> LangevinResult:
+             x_restart: float | None = None, segmentation: Segmentation | None = None,
+             series=None) -> LangevinResult:
     """Simulate an ensemble of flows of the Langevin model and segment them into events.
 
     Each flow starts in steady flow, x = x0, with y = 1 with probability
@@ -359,8 +360,7 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
         only ``min_pause`` (default 0) and ``end_quiet`` (default infinite) apply, with the
         meaning of :func:`hopperflow.model.first_passage.first_passage`.
     series_path : str or os.PathLike, optional
-        Also write the sampled series x(t), y(t), M(t) of every flow to this HDF5 file
-        (:mod:`hopperflow.io.series`), streamed chunk by chunk.
+        The earlier name of ``series``.
     first_flow : int
         ``flow_id`` of the first flow (ensembles can be split and rejoined exactly).
     chunk_size : int, optional
@@ -388,6 +388,9 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
     segmentation : Segmentation, optional
         The event definition of ``events='segments'`` (default ``Segmentation()``, the
         laboratory's); the event table's ``attrs`` record it.
+    series : str or os.PathLike, optional
+        Also write the sampled series x(t), y(t), M(t) of every flow to this HDF5 file
+        (:mod:`hopperflow.io.series`), streamed chunk by chunk.
 
     Returns
     -------
@@ -402,6 +405,10 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
     """
     if not isinstance(params, LangevinParams):
         raise ParameterError(f"parameter 'params' must be a LangevinParams, got {type(params).__name__}")
+    if series is not None:
+        if series_path is not None:
+            raise ParameterError("give the series file once, as 'series' (or its earlier name 'series_path')")
+        series_path = series
     n_flows = count("n_flows", n_flows, minimum=1)
     first_flow = count("first_flow", first_flow, minimum=0)
     if isinstance(events, Segmentation):

@@ -137,7 +137,7 @@ def _series_backflow(params, n, seed, segmentation, t_max, n_threads=None):
 
     with tempfile.TemporaryDirectory(prefix="hopperflow-predict-") as tmp:
         path = Path(tmp) / "series.h5"
-        res = simulate(params, n, seed=seed, segmentation=segmentation, t_max=t_max, series_path=path,
+        res = simulate(params, n, seed=seed, segmentation=segmentation, t_max=t_max, series=path,
                        n_threads=n_threads)
         ev = res.events
         end = flow_ends(ev)
