@@ -182,3 +182,29 @@ def test_sweep_killed_then_resumed(tmp_path):
     pd.testing.assert_frame_equal(pd.read_parquet(out / "sweep.parquet"), pd.read_parquet(ref / "sweep.parquet"))
     assert sorted(p.name for p in (out / "points").iterdir() if not p.name.startswith(".")) == \
         sorted(p.name for p in (ref / "points").iterdir())
+
+
+@pytest.mark.slow
+def test_reproduce_killed_then_rerun(tmp_path):
+    # a small run: 200 flows at the main outlet, 60 at each other one (about 20 s on two cores)
+    argv = lambda out: ["reproduce", "--quick", "--flows", 200, "--outlet-flows", 60, "--seed", 5, "--no-progress",
+                        "--out", out]
+    ref = tmp_path / "ref"
+    _run(argv(ref))
+    out = tmp_path / "out"
+    # killed after the main outlet's series file is in place, before any result is written
+    out.mkdir()
+    _run(argv(out), env_extra=_kill_env(tmp_path, out, HF_KILL_AT_RENAME=1), kill=True)
+    finals = _final_files(out)
+    assert not (out / "results.json").exists() and not (out / "report.html").exists()
+    for p in finals:
+        if p.suffix == ".h5":
+            from hopperflow.io.series import open_series
+
+            open_series(p).close()  # complete
+    _run(argv(out))
+    a, b = (json.loads((d / "results.json").read_text()) for d in (ref, out))
+    for d in (a, b):
+        d["_meta"].pop("timings_s")
+    assert a == b
+    assert _temporaries(out) == []

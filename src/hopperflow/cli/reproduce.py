@@ -10,15 +10,18 @@ from ._events import segmentation_options
 @click.option("--out", "out", default="results", show_default=True, type=click.Path(file_okay=False),
               help="Output folder: results.json, report.html, figures/.")
 @click.option("--flows", default=42_000, show_default=True, type=int, help="Simulated flows at D = 3.86 d_L.")
+@click.option("--outlet-flows", default=None, type=int,
+              help="Simulated flows at each other outlet size (default 4,000; 500 with --quick).")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of the whole run.")
 @click.option("--quick", is_flag=True, help="A reduced run (3,000 flows) that finishes in under a minute.")
 @click.option("--no-progress", is_flag=True, help="No progress bars.")
 @segmentation_options
-def reproduce(out, flows, seed, quick, no_progress, segmentation, segmentation_given):
+def reproduce(out, flows, outlet_flows, seed, quick, no_progress, segmentation, segmentation_given):
     """Reproduce the paper's numbers and figures (preset paper-D3.86 and four more outlet sizes)."""
     from ..reproduce import reproduce as run
 
-    res = run(out, flows=flows, seed=seed, quick=quick, progress=not no_progress, segmentation=segmentation)
+    res = run(out, flows=flows, seed=seed, quick=quick, progress=not no_progress, segmentation=segmentation,
+              outlet_flows=outlet_flows)
     width = max(len(k) for k in res.results)
     click.echo(f"{'quantity':<{width}}  {'paper':>9}  {'this run':>9}  95% interval")
     for key, rec in res.results.items():
