@@ -548,8 +548,10 @@ def render_run(run_dir, out, *, pixel_scale: float = 0.2, fps: float | None = No
         "flows": [{"flow_id": fl["flow_id"], "frame_first": int(math.ceil(fl["vframe_first"] / ratio - 1e-9)) - a,
                    "n_frames": int(fl["n_frames"] / ratio)} for fl in flows],
     }
-    if not (0 <= camera.to_pixels(*oc)[0] < camera.width and 0 <= camera.to_pixels(*oc)[1] < camera.height) if oc else False:
-        raise ParameterError(f"parameter 'roi' {tuple(roi)} leaves the outlet {tuple(oc)} out of the field of view")
+    if oc:
+        col, row = camera.to_pixels(*oc)
+        if not (0 <= col < camera.width and 0 <= row < camera.height):
+            raise ParameterError(f"parameter 'roi' {tuple(roi)} leaves the outlet {tuple(oc)} out of the field of view")
     out = Path(out)
     gen = render_frames(sub, camera, model=model, fps=fps_out, source_fps=source_fps, frames=(a, b), seed=seed,
                         origin=v0)
