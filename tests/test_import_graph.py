@@ -54,8 +54,9 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def _top_level_imports(path: Path) -> set[str]:
-    """Modules of hopperflow imported when ``path`` is imported (statements outside functions)."""
+def _top_level_imports(path: Path, *, inside_functions: bool = False) -> set[str]:
+    """Modules of hopperflow imported when ``path`` is imported (statements outside functions), or
+    anywhere in it with ``inside_functions``."""
     name = _module_name(path)
     package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
     tree = ast.parse(path.read_text())
@@ -63,7 +64,7 @@ def _top_level_imports(path: Path) -> set[str]:
 
     def visit(node):
         for child in ast.iter_child_nodes(node):
-            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)) and not inside_functions:
                 continue
             if isinstance(child, ast.If) and "TYPE_CHECKING" in ast.unparse(child.test):
                 continue
@@ -156,3 +157,15 @@ def test_layers_import_downward():
         if mod.startswith("hopperflow.io") or mod == "hopperflow.events":
             bad = {d for d in deps if d.split(".")[1] in {"pipeline", "fit", "plots", "cli", "reproduce", "sweep"}}
             assert not bad, (mod, bad)
+
+
+def test_readers_and_the_event_table_never_reach_up_even_inside_functions():
+    # the layers below the pipeline: the event definition, the table, its summary, the readers
+    low = [p for p in SRC.rglob("*.py") if p.parent.name == "io"] + \
+          [SRC / n for n in ("segmentation.py", "events.py", "summary.py", "_segkernel.py", "runreport.py")]
+    for path in low:
+        # LangevinParams is a plain value (numpy and the validators only): series files store it
+        deps = _top_level_imports(path, inside_functions=True) - {"hopperflow.model.params"}
+        bad = {d for d in deps if d.split(".")[1] in {"pipeline", "fit", "plots", "cli", "reproduce", "sweep",
+                                                      "arches", "dem", "video", "model"}}
+        assert not bad, (path.name, bad)

@@ -521,7 +521,7 @@ def validate_tracks(tracks: pd.DataFrame, meta, *, source: str = "tracks", on_er
     >>> validate_tracks(tr, meta)["grain_class"].tolist()
     [2, 2]
     """
-    from ..pipeline.report import PipelineReport
+    from ..runreport import PipelineReport
 
     if on_error not in ("skip", "raise"):
         raise ParameterError(f"parameter 'on_error' must be 'skip' or 'raise', got {on_error!r}")
