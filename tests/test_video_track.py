@@ -32,8 +32,8 @@ from hopperflow.errors import DataFileError, ParameterError  # noqa: E402
 FIELD = (129.0 - 40.0, -12.9, 129.0 + 40.0, 40.0)
 
 
-def render(tmp, name, frames, preset):
-    res = render_run(clip_dir(), tmp / name, frames=frames, roi=FIELD, model=ImageModel.preset(preset), seed=5)
+def render(tmp, name, frames, preset, field=FIELD):
+    res = render_run(clip_dir(), tmp / name, frames=frames, roi=field, model=ImageModel.preset(preset), seed=5)
     return res.path, json.loads(res.sidecar.read_text())
 
 
@@ -144,7 +144,8 @@ def test_cli_track_then_analyze(short, tmp_path, capsys):
 def test_same_events_as_the_true_tracks(tmp_path):
     """The whole clip (a flow, a 3.3 s pause, a flow, a 0.4 s pause, a flow) at the harder noise/blur
     level (the milder one is the short clip above; both levels on the whole clip: docs/video.md)."""
-    path, info = render(tmp_path, "clip.tif", (0, 800), "hard")
+    # the field is the region tracked (margin 2 d_L around the semicircle), so nothing else is drawn
+    path, info = render(tmp_path, "clip.tif", (0, 800), "hard", field=(129.0 - 33.8, -12.9, 129.0 + 33.8, 33.8))
     res = track(path, info, tmp_path / "t.parquet", processes=2)
     tk = pd.read_parquet(tmp_path / "t.parquet")
     truth = truth_of(info)
