@@ -166,6 +166,6 @@ def test_readers_and_the_event_table_never_reach_up_even_inside_functions():
     for path in low:
         # LangevinParams is a plain value (numpy and the validators only): series files store it
         deps = _top_level_imports(path, inside_functions=True) - {"hopperflow.model.params"}
-        bad = {d for d in deps if d.split(".")[1] in {"pipeline", "fit", "plots", "cli", "reproduce", "sweep",
-                                                      "arches", "dem", "video", "model"}}
+        bad = {d for d in deps if "." in d and d.split(".")[1] in {"pipeline", "fit", "plots", "cli", "reproduce",
+                                                                   "sweep", "arches", "dem", "video", "model"}}
         assert not bad, (path.name, bad)
