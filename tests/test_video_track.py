@@ -204,8 +204,7 @@ def test_frames_of_differing_sizes(tmp_path, capsys):
 
 
 def test_pixel_scale_that_matches_no_diameter(short, tmp_path, capsys):
-    _, path, info, _, _, _ = short
-    oc = info["outlet_center_mm"]
+    _, path, _, _, _, _ = short
     # 0.1 mm/px: every grain looks half its size; no 6.0-8.6 mm class fits
     _cli_fails(tmp_path, capsys, path, "0.1", "--frames", "0:20", words="no grain matches any of the diameters")
 

@@ -35,7 +35,7 @@ import numpy as np
 import pandas as pd
 
 from .._validate import real
-from ..errors import DataFileError, HopperflowError, ParameterError
+from ..errors import HopperflowError, ParameterError
 from ._io import VideoSource, open_video
 from .classify import SizeClassifier
 from .locate import LocateSettings, flat_field, locate_frame
