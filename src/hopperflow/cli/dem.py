@@ -61,10 +61,11 @@ def run_cmd(config_path, outlet_width, n_grains, n_flows, seed, out, quiet) -> N
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def render_cmd(run_dir, out, pixel_scale, fps, preset, noise, full_well, exposure, blur, frames, roi, seed, quiet) -> None:
     """Draw RUN_DIR's grains as the laboratory's camera sees them (the virtual camera; needs hopperflow[video])."""
-    from ..video.render import ImageModel, render_run
     from .track import _frames, _need_video
 
     _need_video()
+    from ..video.render import ImageModel, render_run
+
     model = ImageModel.preset(preset).replace(read_noise=noise, full_well=full_well, exposure=exposure, psf_sigma=blur)
     res = render_run(run_dir, out, pixel_scale=pixel_scale, fps=fps, model=model, frames=_frames(frames), roi=roi,
                      seed=seed, progress=not quiet)
