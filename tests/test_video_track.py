@@ -297,3 +297,15 @@ def test_frame_that_cannot_be_decoded_midway(tmp_path, capsys):
     assert rc == 2 and err.startswith("error: ") and err.count("\n") == 1 and "cannot be decoded" in err, err
     assert "frame_0000037" in err
     _no_output(tmp_path, out)
+
+
+def test_without_the_video_extra_one_line(tmp_path, capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "trackpy", None)          # as if hopperflow[video] were not installed
+    rc = main(["track", str(tmp_path / "v.tif"), "--pixel-scale", "0.2", "--out", str(tmp_path / "t.parquet")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "hopperflow[video]" in err and "trackpy" in err
+    rc = main(["dem", "render", str(clip_dir()), "--out", str(tmp_path / "v.tif"), "--quiet"])
+    assert rc == 2 and "hopperflow[video]" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
