@@ -198,9 +198,9 @@ def _read_stats(path, outlet):
               help="(r0 + r1) tau_F, the hidden mode's switching speed; 0 to fit it from --histogram.")
 @click.option("--histogram", "histogram_path", type=click.Path(dir_okay=False), default=None,
               help="Measured flow-rate histogram, CSV with columns lo, hi, count (m_L/s).")
-@click.option("--backstop", type=float, default=0.0, show_default=True,
+@click.option("--backstop", type=float, default=1.0, show_default=True,
               help="Stiffen the drift below zero flow: Psi family 'backstop' with a = BACKSTOP (restoring rate "
-                   "a/tau0); keeps the back-flow of pauses small. 0: the paper's Psi = 1.")
+                   "a/tau0), as the preset; keeps the back-flow of pauses small. 0: the paper's Psi = 1.")
 @event_options
 @click.option("--flows", "n_flows", type=int, default=20_000, show_default=True,
               help="Flows per simulation of the calibration iteration (segmented events).")

@@ -289,7 +289,7 @@ def _unreachable(exc: ConvergenceError, history: list, targets: dict, definition
 
 def calibrate_segmented(p: float, tau_f: float, tau_p: float, m_f: float, *, delta_tilde: float,
                         segmentation=None, errors: dict | None = None, switching: float = 10.0,
-                        start: LangevinParams | None = None, psi="constant", psi_params: dict | None = None,
+                        start: LangevinParams | None = None, psi="backstop", psi_params: dict | None = None,
                         n_flows: int = 20_000, seed: int = 7,
                         validation_flows: int = 60_000, rtol: float = 0.005, max_iter: int = 20) -> SegmentedCalibration:
     """Langevin parameters whose *segmented* simulation reproduces measured (p, tau_F, tau_P, m_F).
@@ -319,8 +319,9 @@ def calibrate_segmented(p: float, tau_f: float, tau_p: float, m_f: float, *, del
     start : LangevinParams, optional
         Starting point instead of the first-passage calibration.
     psi, psi_params
-        The fixed nonlinearity Psi (see :data:`hopperflow.model.params.PSI_FAMILIES`); e.g.
-        ``psi="backstop", psi_params={"a": 0.5}`` keeps the back-flow of pauses small.
+        The fixed nonlinearity Psi (see :data:`hopperflow.model.params.PSI_FAMILIES`); default
+        the preset's ``"backstop"`` with ``a = 1`` (``psi_params`` default ``{"a": 1.0}``), which
+        keeps the back-flow of pauses small; ``psi="constant"`` is the paper's Psi = 1.
     n_flows : int
         Flows per simulation in the iteration.
     seed : int
@@ -347,6 +348,8 @@ def calibrate_segmented(p: float, tau_f: float, tau_p: float, m_f: float, *, del
     from .calibrate import calibrate
 
     seg = Segmentation() if segmentation is None else segmentation
+    if psi == "backstop" and psi_params is None:
+        psi_params = {"a": 1.0}
     if not isinstance(seg, Segmentation):
         raise ParameterError(f"parameter 'segmentation' must be a Segmentation, got {type(seg).__name__}")
     tgt = {"p": real("p", p, positive=True), "tau_f": real("tau_f", tau_f, positive=True),
