@@ -99,13 +99,18 @@ class _TiffSource(VideoSource):
                 if n == 0:
                     raise DataFileError(f"{path}: cannot be decoded as TIFF (no image in it)")
                 p0 = pages.first
-                shapes = set()
-                # page shapes from the tags, without decoding the images
-                for k in range(n):
-                    shapes.add(tuple(pages[k].shape[:2]) if pages[k].ndim >= 2 else pages[k].shape)
-                    if len(shapes) > 1:
-                        raise DataFileError(f"{path}: frame {k} is {pages[k].shape[1]}x{pages[k].shape[0]} pixels, "
-                                            f"frame 0 is {p0.shape[1]}x{p0.shape[0]}: frames of differing sizes")
+                # tifffile groups consecutive pages of one shape into a series: one series holding
+                # every page means every frame has frame 0's size (checked from the tags, no decoding)
+                series = tif.series
+                in_first = len(series[0].pages) if series else n
+                if len(series) > 1 or in_first != n:
+                    # series also split for other reasons (metadata of separate writes): check each page
+                    pages.cache = False
+                    for k in range(n):
+                        pk = pages[k]
+                        if tuple(pk.shape[:2]) != tuple(p0.shape[:2]):
+                            raise DataFileError(f"{path}: frame {k} is {pk.shape[1]}x{pk.shape[0]} pixels, frame 0 "
+                                                f"is {p0.shape[1]}x{p0.shape[0]}: frames of differing sizes")
                 self.n_frames = n
                 self.shape = tuple(int(v) for v in p0.shape[:2])
                 self.dtype = np.dtype(p0.dtype)
