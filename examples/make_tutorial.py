@@ -38,11 +38,19 @@ params = hf.load_preset("paper-D3.86")
 print(params, "delta_tilde =", round(params.delta_tilde, 4))
 sim = simulate(params, 3000, seed=2)
 hf.FourStateModel.fit(sim.events).summary().loc[["p", "tau_f", "tau_p", "m_f", "mean_clog_time"]].round(3)"""),
+("md", """Every statistic means the events of one definition: the laboratory's segmentation of the mass
+series (`hf.Segmentation`). `hf.predict` answers "what will I measure?" for a definition, with
+standard errors and the back-flow of pauses; the event table records the definition it was made with."""),
+("code", """seg = hf.Segmentation(min_pause=0.1)
+pred = hf.predict(params, seg, rel_precision=0.02)
+print({k: round(v, 3) for k, v in pred.values.items()})
+print("back-flow:", {k: round(v, 3) for k, v in pred.backflow.items()})
+print(hf.event_definition(sim.events).name)"""),
 ("code", """import tempfile, pathlib
 from hopperflow.io.series import open_series
 from hopperflow.plots.trajectory import plot_series_trajectory
 tmp = pathlib.Path(tempfile.mkdtemp())
-simulate(params, 200, seed=3, series_path=tmp / "series.h5")
+simulate(params, 200, seed=3, series=tmp / "series.h5")
 with open_series(tmp / "series.h5") as sf:
     fig = plot_series_trajectory(sf, index=int(np.argmax([len(sf.flow(i).t) for i in range(20)])))"""),
 ("md", """## 3. The experiment pipeline: tracks -> ejected mass -> events -> statistics
@@ -90,7 +98,20 @@ print(arches["status"].value_counts().to_dict())
 compare_features(arches).round(2).head(8)"""),
 ("code", """rep = evaluate_classifiers(arches, n_bootstrap=200)
 {name: (round(r.auc, 3), tuple(round(v, 3) for v in r.auc_ci)) for name, r in rep.items()}"""),
-("md", """## 6. Everything at once
+("md", """## 6. From video to events
+
+The virtual camera draws a shipped clip of virtual-hopper grains as the laboratory's camera sees them
+(noise, uneven light, motion blur); `hopperflow track` finds, classifies and links the disks; the
+pipeline turns the tracks into events (`docs/video.md`)."""),
+("code", """from hopperflow.cli import main
+from hopperflow.video.clip import clip_dir
+video, tracks = tmp / "clip.tif", tmp / "tracks.parquet"
+main(["dem", "render", str(clip_dir()), "--out", str(video), "--preset", "mild", "--frames", "0:300", "--quiet"])
+main(["track", str(video), "--pixel-scale", "0.2", "--diameters", "6.0", "7.4", "8.6", "--fps", "130",
+      "--outlet-center", "45", "50", "--outlet-width", "33.196", "--processes", "1", "--out", str(tracks), "--quiet"])
+import pandas as pd
+pd.read_parquet(tracks).head()"""),
+("md", """## 7. Everything at once
 
 `hopperflow reproduce` (or `python3 dev.py reproduce`) runs the whole chain and writes a report
 with every number and figure of the paper beside this run's."""),
