@@ -161,7 +161,9 @@ def test_analyze_mass_series_with_a_quiet_lead(tmp_path, capsys):
     src = tmp_path / "lead.parquet"
     lead.to_parquet(src)
     out = tmp_path / "ev.parquet"
-    assert main(["analyze", str(src), "--out", str(out), "--mass-out", str(tmp_path / "m.parquet"), "--json"]) == 0
+    # flows that never move are skipped: the exit status says so (3)
+    assert main(["analyze", str(src), "--out", str(out), "--mass-out", str(tmp_path / "m.parquet"), "--json"]) == \
+        (3 if skipped else 0)
     rep = json.loads(capsys.readouterr().out)
     assert rep["input"] == "mass series" and rep["n_flows_analysed"] == 300 - len(skipped)
     got = read_events(out)

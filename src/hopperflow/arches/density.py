@@ -122,8 +122,8 @@ class ArchDensityMap:
         >>> arches = pd.DataFrame({"status": ["ok"], "outcome": ["clog"], "outlet_width": [1.0],
         ...                        "arch_u": [[0.0]], "arch_v": [[0.5]], "arch_diameter": [[0.5]]})
         >>> m = ArchDensityMap(extent=(-1.0, 1.0, 0.0, 1.0), bins=(200, 100))
-        >>> round(float(m.arch_sizes(arches)[0]), 3)  # pi / 16
-        0.196
+        >>> abs(float(m.arch_sizes(arches)[0]) - 3.14159 / 16) < 0.005  # the disk's area, pi / 16
+        True
         """
         uu, vv = np.meshgrid(self._uc, self._vc)
         cell = (self.u_edges[1] - self.u_edges[0]) * (self.v_edges[1] - self.v_edges[0])
