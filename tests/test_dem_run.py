@@ -7,11 +7,6 @@ same flows as an unbroken one; bad input gives exit 2 with completed flows kept;
 M(t) from the tracks agrees with the engine's exits.
 """
 import json
-import os
-import signal
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pandas as pd
@@ -151,28 +146,23 @@ def test_resume_gives_the_same_flows(run2, tmp_path):
 
 @pytest.mark.slow
 def test_killed_run_resumes(tmp_path):
+    # killed (SIGKILL) at the moment the first flow's top-level files are renamed into place: a
+    # signal the run itself gives, not a clock (tests/test_kill.py)
+    from test_kill import _final_files, _kill_env, _run
+
+    cfgp = tmp_path / "small.toml"
+    _write_small_toml(cfgp)
     out = tmp_path / "killed"
-    code = (
-        "import sys; sys.path.insert(0, %r)\n"
-        "from test_dem_run import small_config\n"
-        "from hopperflow.dem import run_dem\n"
-        "run_dem(small_config(), n_flows=3, seed=5, out=%r)\n" % (os.path.dirname(__file__), str(out))
-    )
-    proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True)
-    try:
-        deadline = time.time() + 120
-        while not (out / "flows.parquet").exists() and time.time() < deadline and proc.poll() is None:
-            time.sleep(0.2)
-        assert proc.poll() is None, "the run ended before it could be killed"
-        os.kill(proc.pid, signal.SIGKILL)
-    finally:
-        proc.wait()
-    kept = pd.read_parquet(out / "flows.parquet")
-    assert len(kept) >= 1
-    res = run_dem(small_config(), n_flows=len(kept) + 1, seed=5, out=out)
-    assert res.resumed_from >= len(kept) and res.n_flows == len(kept) + 1
+    out.mkdir()
+    argv = ["dem", "run", "--config", cfgp, "--flows", 3, "--seed", 5, "--quiet", "--out", out]
+    _run(argv, env_extra=_kill_env(tmp_path, out, HF_KILL_AT_NAME="flows.parquet"), kill=True)
+    assert (out / "flows.parquet") not in _final_files(out)  # killed before that rename
+    res = run_dem(small_config(), n_flows=2, seed=5, out=out)
+    assert res.resumed_from >= 1 and res.n_flows == 2  # the first flow was kept
     flows = pd.read_parquet(out / "flows.parquet")
-    assert flows["flow_id"].tolist() == list(range(len(kept) + 1))
+    assert flows["flow_id"].tolist() == [0, 1]
+    ref = run_dem(small_config(), n_flows=2, seed=5, out=tmp_path / "ref")
+    pd.testing.assert_frame_equal(pd.read_parquet(ref.out / "truth.parquet"), pd.read_parquet(out / "truth.parquet"))
 
 
 def _write_small_toml(path, **extra):

@@ -6,7 +6,7 @@ of the writing (the k-th rename of a finished file into the output folder, or a 
 its n-th flush of data), creates a signal file and waits; the test kills it with SIGKILL as soon as
 the signal file appears.  No wall-clock sleep decides where the run stops.
 
-(``dem run`` and ``reproduce`` take minutes per run on two cores and are not covered here.)
+(``dem run`` is covered in ``tests/test_dem_run.py`` with the same hook.)
 """
 from __future__ import annotations
 
@@ -33,12 +33,13 @@ def stop_here():
     time.sleep(600)  # the test kills us here
 
 at = int(os.environ.get("HF_KILL_AT_RENAME", "0"))
-if at:
+name = os.environ.get("HF_KILL_AT_NAME", "")
+if at or name:
     real, seen = os.replace, [0]
     def replace(src, dst, *a, **k):
         if os.path.abspath(str(dst)).startswith(out):
             seen[0] += 1
-            if seen[0] == at:
+            if seen[0] == at or (name and os.path.basename(str(dst)) == name):
                 stop_here()
         return real(src, dst, *a, **k)
     os.replace = replace

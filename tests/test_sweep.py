@@ -1,11 +1,6 @@
 """Sweeps: a real LocalCluster, serial equality, kill-and-resume, bad grids."""
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pandas as pd
@@ -56,29 +51,7 @@ def test_point_seed_depends_on_values_not_order(tmp_path):
     pd.testing.assert_frame_equal(a.sort_values("eps").reset_index(drop=True), b.sort_values("eps").reset_index(drop=True))
 
 
-@pytest.mark.slow
-def test_killed_sweep_resumes_to_identical_results(tmp_path):
-    gpath = _grid(tmp_path, eps=(500.0, 600.0, 700.0, 800.0, 900.0, 1000.0), flows=400)
-    ref = run_sweep(read_grid(gpath), tmp_path / "ref", serial=True)
-    out = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "hopperflow", "sweep", "--grid", str(gpath), "--out", str(out),
-                             "--serial", "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
-    deadline = time.time() + 240
-    while time.time() < deadline and len(list((out / "points").glob("*.json"))) < 2:
-        time.sleep(0.05)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-    done = list((out / "points").glob("*.json"))
-    assert 2 <= len(done) < 6, "the sweep should have been killed part-way"
-    assert not (out / "sweep.parquet").exists()
-    assert [p for p in (out / "points").iterdir() if not p.name.endswith(".json")] == [] or all(
-        p.name.startswith(".") for p in (out / "points").iterdir() if not p.name.endswith(".json"))
-    before = {p.name: p.stat().st_mtime_ns for p in done}
-    resumed = run_sweep(read_grid(gpath), out, serial=True)
-    pd.testing.assert_frame_equal(resumed, ref)
-    for p in done:  # finished points were not computed again
-        assert p.stat().st_mtime_ns == before[p.name]
+# the kill-and-resume test of the sweep is in tests/test_kill.py (killed at a rename, not on a clock)
 
 
 @pytest.mark.parametrize(
