@@ -68,7 +68,7 @@ def qsd(params, n, x_stop, x_restart, min_pause, end_quiet, density_path, as_jso
 @params_options
 @event_options
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the prediction's simulation.")
-@click.option("--precision", type=float, default=0.008, show_default=True,
+@click.option("--precision", type=float, default=0.01, show_default=True,
               help="Relative standard error to reach on each statistic (segmented events).")
 @click.option("--max-flows", type=int, default=400_000, show_default=True,
               help="Largest ensemble the prediction may simulate, flows.")

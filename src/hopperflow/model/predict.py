@@ -150,8 +150,8 @@ def _series_backflow(params, n, seed, segmentation, t_max, n_threads=None):
     return np.concatenate(ws) if ws else np.zeros(0)
 
 
-def predict(params: LangevinParams, events=None, *, seed: int = 0, rel_precision: float = 0.008,
-            min_flows: int = 20_000, max_flows: int = 400_000, t_max: float = 600.0,
+def predict(params: LangevinParams, events=None, *, seed: int = 0, rel_precision: float = 0.01,
+            min_flows: int = 10_000, max_flows: int = 400_000, t_max: float = 600.0,
             backflow: bool = True, backflow_flows: int = 1_000, n_threads: int | None = None) -> Prediction:
     """The event statistics a laboratory will measure for ``params`` under a segmentation.
 
@@ -167,7 +167,7 @@ def predict(params: LangevinParams, events=None, *, seed: int = 0, rel_precision
         Seed of the simulation (fixed: the same parameters give the same prediction).
     rel_precision : float
         Grow the ensemble until the standard error of p, tau_f, tau_p, m_f, mean_clog_time and
-        mean_mass is below this fraction of the value (default 0.8%).
+        mean_mass is below this fraction of the value (default 1%).
     min_flows, max_flows : int
         Smallest and largest ensemble, flows.
     t_max : float
