@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .._validate import real
+from .._validate import real, reject_rows
 from ..errors import ParameterError
 from .geometry import Outlet
 
@@ -262,9 +262,7 @@ def _find(x, y, d, ids, outlet: Outlet, definition: str, ctol: float, otol: floa
         k = int(np.flatnonzero(~finite)[0])
         return _fail("nan_position", f"particle {ids[k]} has a NaN or infinite position or diameter",
                      outlet, definition)
-    if (d <= 0).any():
-        k = int(np.flatnonzero(d <= 0)[0])
-        raise ParameterError(f"particle {ids[k]}: diameter must be > 0, got {float(d[k])!r}")
+    reject_rows(d <= 0, lambda k: f"particle {ids[k]}: diameter must be > 0, got {float(d[k])!r}", ParameterError)
     r_all = 0.5 * d
     r_max = float(r_all.max())
     u_all, v_all = outlet.to_outlet_frame(x, y)

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .._validate import reject_rows
 from ..errors import DataFileError, SchemaError
 
 __all__ = ["PickledValue", "literal_pickle", "open_h5", "table_node", "pandas_nodes", "read_hdf_table",
@@ -737,11 +738,9 @@ class _PandasTable(_Node):
             if meta == "category":
                 cats = self._categories(f)
                 codes = np.asarray(a, np.int64)
-                bad = (codes < -1) | (codes >= len(cats))
-                if bad.any():
-                    pos = int(np.flatnonzero(bad)[0])
-                    raise SchemaError(f"{self.where.source}: node {self.where.node!r}, column {c!r}: row {start + pos}: "
-                                      f"category code {int(codes[pos])} out of range (damaged file)")
+                reject_rows((codes < -1) | (codes >= len(cats)),
+                            lambda pos: f"{self.where.source}: node {self.where.node!r}, column {c!r}: row "
+                                        f"{start + pos}: category code {int(codes[pos])} out of range (damaged file)")
                 mask = cats.isna().to_numpy()
                 if mask.any():
                     remap = np.full(len(cats), -1, np.int64)

@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import DataFileError, ParameterError, SchemaError
-from .._validate import plain
+from .._validate import plain, reject_rows
 
 __all__ = ["TRACK_COLUMNS", "read_tracks", "iter_tracks", "validate_tracks", "track_format", "check_outlet_in_view"]
 
@@ -534,11 +534,9 @@ def validate_tracks(tracks: pd.DataFrame, meta, *, source: str = "tracks", on_er
     if "flow_id" in df.columns:
         fl = _numeric(df["flow_id"])
         if fl.dtype.kind == "f":
-            bad = ~np.isfinite(fl) | (fl != np.round(fl))
-            if bad.any():
-                pos = int(np.flatnonzero(bad)[0])
-                raise SchemaError(f"{source}: row {rows[pos]}: column 'flow_id' must be an integer, "
-                                  f"got {plain(df['flow_id'].iloc[pos])!r}")
+            reject_rows(~np.isfinite(fl) | (fl != np.round(fl)),
+                        lambda pos: f"{source}: row {rows[pos]}: column 'flow_id' must be an integer, "
+                                    f"got {plain(df['flow_id'].iloc[pos])!r}")
         flow = fl.astype(np.int64, copy=False)
     else:
         flow = np.zeros(n, np.int64)
