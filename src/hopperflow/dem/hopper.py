@@ -452,7 +452,7 @@ variable gy equal "{_f(-G)}+{_f(ab * math.sin(th))}*sin({_f(w)}*{tt})"
                     break
             else:
                 raise ParameterError(
-                    f"grains.n_grains: no room at the top of the cell to put a grain back (raise cell.height)")
+                    "grains.n_grains: no room at the top of the cell to put a grain back (raise cell.height)")
             x[i, 0] = xi
             x[i, 1] = yi
             v[i, :] = 0.0

@@ -131,9 +131,9 @@ def _meta(cfg: DEMConfig, seed: int, n_requested: int, n_done: int, lmp_version:
         "damping_gamma_n": cfg.damping_gamma(),
         "frame_origin": "frame 0 of each flow is the onset of its starting pulse",
         "exit_rule": "truth: a grain exits at the first frame its centre is below the outlet line",
-        "stop_rule": (f"a stop is a gap between exits >= protocol.min_stop; its snapshot is taken "
-                      f"protocol.snapshot_lag after the last exit; outcome 'pause' if a grain leaves "
-                      f"again before protocol.complete_after, else 'clog'; duration = gap (s), NaN for clogs"),
+        "stop_rule": ("a stop is a gap between exits >= protocol.min_stop; its snapshot is taken "
+                      "protocol.snapshot_lag after the last exit; outcome 'pause' if a grain leaves "
+                      "again before protocol.complete_after, else 'clog'; duration = gap (s), NaN for clogs"),
         "particle_ids": "a grain gets a new particle id each time it is put back at the top",
         # the laboratory's definition of the events of this run's M(t); the snapshots' 'outcome' is
         # the engine's exit-gap label, hopperflow.dem.labels.label_stops relabels them by this one
