@@ -1,0 +1,95 @@
+"""Screen row of one virtual-hopper run folder (issue 15): Fig. 4 against the paper and the bands.
+
+    python docs/dem-screen/analyze.py RUN_DIR [RUN_DIR ...]     # or 'sample' for the shipped sample
+
+Stops are labelled by the laboratory's segmentation (hopperflow.dem.labels.label_stops), the
+arches found on the relabelled snapshots (find_arches, Outlet.from_meta), the comparison is
+hopperflow.arches.compare.paper_comparison; the bands are calibration_summary with the segmented
+events (its pause share counts every segmented pause of M(t), also the wait between the pulse and
+the first exit; 'pause_share_labelled' is the share of flows with a stop labelled pause); CPU from RUN_DIR.cpu.jsonl (written by docs/dem-screen/driver.py) where present.
+One JSON line per folder.
+"""
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from hopperflow.arches import find_arches
+from hopperflow.arches.compare import paper_comparison
+from hopperflow.arches.geometry import Outlet
+from hopperflow.dem.calibrate import calibration_summary
+from hopperflow.dem.labels import engine_events, label_stops, mass_from_truth
+from hopperflow.segmentation import Segmentation
+
+
+def load(run):
+    if run == "sample":
+        from hopperflow.dem import load_dem_sample
+
+        s = load_dem_sample()
+        return s["snapshots"], s["mass"][["flow_id", "frame", "mass"]], s["flows"], s["meta"]
+    run = Path(run)
+    meta = json.loads((run / "meta.json").read_text())
+    flows = pd.read_parquet(run / "flows.parquet")
+    truth = pd.read_parquet(run / "truth.parquet")
+    snaps = pd.read_parquet(run / "snapshots.parquet")
+    mass = mass_from_truth(truth, flows.set_index("flow_id")["n_frames"])
+    return snaps, mass, flows, meta
+
+
+def row(run):
+    snaps, mass, flows, meta = load(run)
+    seg = Segmentation(fps=float(meta["fps"]))
+    lab = label_stops(snaps, mass, seg)
+    arches = find_arches(lab, Outlet.from_meta(meta))
+    pc = paper_comparison(arches)
+    started = flows[flows["status"] != "no_start"]
+    ev = engine_events(mass[mass["flow_id"].isin(started["flow_id"])], seg)
+    cal = calibration_summary(flows.to_dict("records"), float(meta["fps"]), events=ev)
+    ev_first = lab.groupby("event_id").first()
+    out = {
+        "run": str(run), "flows": int(len(flows)),
+        "stops": int(len(ev_first)), "pauses": int((ev_first["outcome"] == "pause").sum()),
+        "clogs": int((ev_first["outcome"] == "clog").sum()),
+        "engine_stops": int(snaps["event_id"].nunique()),
+        "arches": int(len(arches)),
+        "mean_mass": cal["mean_mass"], "se_mass": cal["se_mass"], "rate": cal["rate"],
+        "pause_share_segmented": cal["pause_share"], "pause_share_engine": cal["engine_pause_share"],
+        "pause_share_labelled": float(started["flow_id"].isin(ev_first.loc[ev_first["outcome"] == "pause", "flow_id"]).mean()),
+        "n_no_start": cal["n_no_start"], "n_truncated": cal["n_truncated"],
+        "comparison": {r["measure"]: {"diff": r["difference"], "lo": r["ci_lo"], "hi": r["ci_hi"],
+                                      "verdict": r["verdict"], "n_pause": r["n_pause"], "n_clog": r["n_clog"]}
+                       for r in pc.to_dict("records")},
+    }
+    cpu = Path(str(run) + ".cpu.jsonl")
+    if run != "sample" and cpu.exists():
+        logged = list({r["n_done"]: r for r in (json.loads(l) for l in cpu.read_text().splitlines() if l.strip())}.values())
+        per_flow = float(np.mean([r["cpu_s"] for r in logged]))
+        out["cpu_s_per_flow"] = per_flow
+        out["cpu_flows_logged"] = len(logged)
+        out["cpu_h_per_100_stops"] = per_flow * len(flows) / max(out["stops"], 1) * 100 / 3600
+    return out
+
+
+def markdown(r, name=None) -> str:
+    """One line of the screen table in docs/dem.md."""
+    def m(k):
+        c = r["comparison"].get(k)
+        if c is None:
+            return "-"
+        return f"{c['diff']:+.2f} [{c['lo']:+.2f}, {c['hi']:+.2f}] {c['verdict']}"
+    cpu = r.get("cpu_h_per_100_stops")
+    return (f"| {name or r['run']} | {r['flows']} | {r['stops']} | {r['pauses']} | {r['clogs']} | {m('width')} | "
+            f"{m('height')} | {m('angle_min')} | {m('angle_std')} | {m('size')} | {r['mean_mass']:.0f} +- "
+            f"{r['se_mass']:.0f} | {r['rate']:.0f} | {100 * r['pause_share_labelled']:.0f}% "
+            f"({100 * r['pause_share_engine']:.0f}%, {100 * r['pause_share_segmented']:.0f}%) | "
+            f"{'-' if cpu is None else f'{cpu:.2f}'} |")
+
+
+if __name__ == "__main__":
+    md = "--markdown" in sys.argv
+    for r in [a for a in sys.argv[1:] if a != "--markdown"]:
+        res = row(r)
+        print(markdown(res, Path(r).name) if md else json.dumps(res, default=float), flush=True)
