@@ -55,10 +55,12 @@ def mass_from_truth(truth: pd.DataFrame, n_frames: pd.Series) -> pd.DataFrame:
 def engine_events(mass: pd.DataFrame, segmentation: Segmentation | None = None) -> pd.DataFrame:
     """The event table of the engine's M(t), segmented as a laboratory's.
 
-    The engine ends a flow's record when its own clog rule fires (no exit for
-    ``protocol.complete_after``); the five-frame slope then lacks the last two frames of the quiet
-    time.  The grains are at rest, so each record is extended by its last mass for ``end_quiet``
-    before it is segmented.
+    Each record is cut at the flow's start by the pipeline's start rule (the first motion,
+    :func:`hopperflow.pipeline.analyze.trim_to_starts`): the record begins at the onset of the
+    starting pulse, and the wait for the first grain is not a pause.  The engine ends a record when
+    its own clog rule fires (no exit for ``protocol.complete_after``); the five-frame slope then
+    lacks the last two frames of the quiet time.  The grains are at rest, so each record is extended
+    by its last mass for ``end_quiet`` before it is segmented.
 
     Parameters
     ----------
@@ -70,26 +72,38 @@ def engine_events(mass: pd.DataFrame, segmentation: Segmentation | None = None) 
     Returns
     -------
     pandas.DataFrame
-        The event table (its ``attrs`` record the segmentation).
+        The event table (its ``attrs`` record the segmentation), times from each flow's start, with
+        ``start_frame``: the frame of the record at which the flow starts.  Flows without motion
+        have no rows.
 
     Examples
     --------
-    >>> w = np.r_[np.full(130, 60.0), np.zeros(30)]
-    >>> m = pd.DataFrame({"flow_id": 0, "frame": np.arange(160), "mass": np.r_[0.0, np.cumsum(w)[:-1] / 130]})
-    >>> engine_events(m)["kind"].tolist(), bool(engine_events(m)["censored"].any())
-    (['flow'], False)
+    >>> w = np.r_[np.zeros(20), np.full(130, 60.0), np.zeros(30)]
+    >>> m = pd.DataFrame({"flow_id": 0, "frame": np.arange(180), "mass": np.r_[0.0, np.cumsum(w)[:-1] / 130]})
+    >>> ev = engine_events(m)
+    >>> ev["kind"].tolist(), bool(ev["censored"].any()), int(ev["start_frame"].iloc[0])
+    (['flow'], False, 20)
     """
-    from ..events import segment
+    from ..events import segment, with_event_definition
+    from ..pipeline.analyze import trim_to_starts
+    from ..runreport import PipelineReport
 
     seg = Segmentation() if segmentation is None else segmentation
     m = mass[["flow_id", "frame", "mass"]].sort_values(["flow_id", "frame"], kind="stable")
+    if "t" not in m.columns:
+        m = m.assign(t=m["frame"] / seg.fps)
+    m = trim_to_starts(m, seg.fps, w_zero=seg.w_zero, report=PipelineReport(source="mass series"))
+    starts = m.groupby("flow_id", sort=True)["frame"].first()
     last = m.groupby("flow_id", sort=True).last()
     pad_n = seg.frames_end_quiet
     pad = pd.DataFrame({"flow_id": np.repeat(last.index.to_numpy(), pad_n),
                         "frame": (last["frame"].to_numpy()[:, None] + np.arange(1, pad_n + 1)[None, :]).ravel(),
                         "mass": np.repeat(last["mass"].to_numpy(float), pad_n)})
-    m = pd.concat([m, pad], ignore_index=True).sort_values(["flow_id", "frame"], kind="stable")
-    return segment(m, seg, source="mass series")
+    m = pd.concat([m[["flow_id", "frame", "mass"]], pad], ignore_index=True).sort_values(["flow_id", "frame"],
+                                                                                       kind="stable")
+    ev = segment(m, seg, source="mass series")
+    ev["start_frame"] = ev["flow_id"].map(starts).to_numpy(np.int64)
+    return with_event_definition(ev, seg)
 
 
 def label_stops(snapshots: pd.DataFrame, mass: pd.DataFrame, segmentation: Segmentation | None = None) -> pd.DataFrame:
@@ -134,12 +148,14 @@ def label_stops(snapshots: pd.DataFrame, mass: pd.DataFrame, segmentation: Segme
     intervals: dict[int, list] = {}
     for fid, g in ev.groupby("flow_id", sort=False):
         lst = []
+        f0 = float(g["start_frame"].iloc[0])  # event times count from the flow's start
         for row in g.itertuples(index=False):
             if row.kind == "pause":
-                lst.append((row.start * fps, (row.start + row.duration) * fps, "pause", row.duration, row.segment))
+                lst.append((f0 + row.start * fps, f0 + (row.start + row.duration) * fps, "pause", row.duration,
+                            row.segment))
         last = g.iloc[-1]
         if not bool(last["censored"]):
-            end = (last["start"] + last["duration"]) * fps
+            end = f0 + (last["start"] + last["duration"]) * fps
             lst.append((end, np.inf, "clog", np.nan, int(last["segment"]) + 1))
         intervals[int(fid)] = lst
     first = snapshots.groupby("event_id", sort=True).first()
