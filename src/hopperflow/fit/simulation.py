@@ -143,16 +143,25 @@ def refine_by_simulation(params: LangevinParams, targets: dict, *, n_flows: int 
     s, vals = _stats(params, n_flows, seed, segment_kw)
     history = history_out if history_out is not None else []
     history.append({"params": params.to_dict(), **vals})
-    jac = np.zeros((4, 4))
-    for j in range(4):
-        du = np.zeros(4)
-        du[j] = fd_step
-        sj, _ = _stats(_unpack(params, u + du, dtil, rsum), n_flows, seed, segment_kw)
-        jac[:, j] = (sj - s) / fd_step
+    def jacobian(u0, s0, h):
+        jac = np.zeros((4, 4))
+        for j in range(4):
+            du = np.zeros(4)
+            du[j] = h
+            sj, _ = _stats(_unpack(params, u0 + du, dtil, rsum), n_flows, seed, segment_kw)
+            jac[:, j] = (sj - s0) / h
+        return jac
+
     def tol(v):
         # no point in matching the iteration's own ensemble closer than its Monte Carlo error
         return np.maximum(rtol, [1.5 * v[f"{k}_se"] / v[k] for k in _NAMES])
 
+    def badness(s_, v):
+        return float(np.max(np.abs(np.expm1(s_ - lt)) / tol(v)))
+
+    jac = jacobian(u, s, fd_step)
+    best = (badness(s, vals), u, s, vals)
+    refreshes, h = 0, fd_step
     it = 0
     for it in range(1, max_iter + 1):
         if np.all(np.abs(np.expm1(s - lt)) < tol(vals)):
@@ -167,17 +176,31 @@ def refine_by_simulation(params: LangevinParams, targets: dict, *, n_flows: int 
         for _ in range(6):
             try:
                 cand = _unpack(params, u + step, dtil, rsum)
-                s_new, vals = _stats(cand, n_flows, seed, segment_kw)
+                s_new, vals_new = _stats(cand, n_flows, seed, segment_kw)
                 break
             except HopperflowError:
                 step = step / 2
         else:
             raise ConvergenceError("calibration: every step left the region where pauses and clogs both occur")
-        jac += np.outer((s_new - s) - jac @ step, step) / float(step @ step)
-        u, s = u + step, s_new
-        history.append({"params": cand.to_dict(), **vals})
-        log.info("calibration iteration %d: %s", it, {k: round(vals[k], 4) for k in _NAMES})
+        history.append({"params": cand.to_dict(), **vals_new})
+        log.info("calibration iteration %d: %s", it, {k: round(vals_new[k], 4) for k in _NAMES})
+        b_new = badness(s_new, vals_new)
+        if b_new < best[0]:
+            jac += np.outer((s_new - s) - jac @ step, step) / float(step @ step)
+            u, s, vals = u + step, s_new, vals_new
+            best = (b_new, u, s, vals)
+        elif refreshes < 3:
+            # the quasi-Newton model went astray (the ensemble's statistics are not smooth at this
+            # scale): back to the best point, a fresh finite-difference Jacobian with a smaller step
+            refreshes += 1
+            h = max(h / 2, 0.02)
+            _, u, s, vals = best
+            jac = jacobian(u, s, h)
+        else:
+            jac += np.outer((s_new - s) - jac @ step, step) / float(step @ step)
+            u, s, vals = u + step, s_new, vals_new
     else:
+        _, u, s, vals = best
         if not np.all(np.abs(np.expm1(s - lt)) < tol(vals)):
             dev = {k: f"{np.expm1(s[i] - lt[i]):+.1%}" for i, k in enumerate(_NAMES)}
             raise ConvergenceError(f"calibration by simulation did not converge in {max_iter} iterations (deviations {dev})")
