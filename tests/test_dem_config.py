@@ -27,6 +27,17 @@ def test_toml_round_trip(tmp_path):
     ("[contact]\nkn = 'soft'\n", "contact.kn"),
     ("[cell]\noutlet_width = 31.0\n", "cell.outlet_width"),
     ("[contact]\nrestitution = 1.2\n", "contact.restitution"),
+    ("[vibration]\nbackground_direction = 'diagonal'\n", "vibration.background_direction"),
+    ("[vibration]\nbackground_direction = 1\n", "vibration.background_direction"),
+    ("[vibration]\nbackground_spectrum = 'white'\n", "vibration.background_spectrum"),
+    ("[vibration]\nbackground_band = [60.0, 5.0]\n", "vibration.background_band"),
+    ("[vibration]\nbackground_band = [0.0, 5.0]\n", "vibration.background_band"),
+    ("[vibration]\nbackground_band = [5.0]\n", "vibration.background_band"),
+    ("[vibration]\nbackground_components = 0\n", "vibration.background_components"),
+    ("[vibration]\nbackground_components = 65\n", "vibration.background_components"),
+    ("[vibration]\nbackground_components = 2.5\n", "vibration.background_components"),
+    ("[protocol]\nrestart = 'fresh'\n", "protocol.restart"),
+    ("[protocol]\nrestart = true\n", "protocol.restart"),
 ])
 def test_bad_keys_and_values_name_the_key(tmp_path, text, needle):
     p = tmp_path / "bad.toml"
@@ -83,28 +94,6 @@ def test_new_options_round_trip(tmp_path):
     p.write_text(cfg.to_toml())
     back = load_dem_config(p)
     assert back == cfg and back.vibration.background_band == (2.0, 40.0)
-
-
-@pytest.mark.parametrize("text, needle", [
-    ("[vibration]\nbackground_direction = 'diagonal'\n", "vibration.background_direction"),
-    ("[vibration]\nbackground_direction = 1\n", "vibration.background_direction"),
-    ("[vibration]\nbackground_spectrum = 'white'\n", "vibration.background_spectrum"),
-    ("[vibration]\nbackground_band = [60.0, 5.0]\n", "vibration.background_band"),
-    ("[vibration]\nbackground_band = [0.0, 5.0]\n", "vibration.background_band"),
-    ("[vibration]\nbackground_band = [5.0]\n", "vibration.background_band"),
-    ("[vibration]\nbackground_components = 0\n", "vibration.background_components"),
-    ("[vibration]\nbackground_components = 65\n", "vibration.background_components"),
-    ("[vibration]\nbackground_components = 2.5\n", "vibration.background_components"),
-    ("[protocol]\nrestart = 'fresh'\n", "protocol.restart"),
-    ("[protocol]\nrestart = true\n", "protocol.restart"),
-])
-def test_bad_new_options_name_the_key(tmp_path, text, needle):
-    p = tmp_path / "bad.toml"
-    p.write_text(text)
-    with pytest.raises(ParameterError) as exc:
-        load_dem_config(p)
-    assert needle in str(exc.value)
-    assert "\n" not in str(exc.value)
 
 
 def test_broadband_noise_is_seeded_flat_and_has_the_sines_power():

@@ -5,6 +5,7 @@ import importlib.util
 from pathlib import Path
 
 import pytest
+from _names import resolve
 
 from hopperflow.cli import cli
 
@@ -26,21 +27,6 @@ def test_every_command_has_a_current_page(name):
 
 
 USER_PAGES = sorted((ROOT / "docs").glob("*.md")) + [ROOT / "README.md"]
-
-
-def _resolve(dotted: str):
-    import importlib
-
-    parts = dotted.split(".")
-    for cut in range(len(parts), 0, -1):
-        try:
-            obj = importlib.import_module(".".join(parts[:cut]))
-        except ModuleNotFoundError:
-            continue
-        for attr in parts[cut:]:
-            obj = getattr(obj, attr)
-        return obj
-    raise ImportError(dotted)
 
 
 @pytest.mark.parametrize("page", USER_PAGES, ids=lambda p: p.name)
@@ -65,7 +51,7 @@ def test_pages_name_code_that_exists(page):
 
     for name in sorted(set(re.findall(r"`(hopperflow(?:\.[A-Za-z_]\w*)+)", page.read_text()))):
         try:
-            _resolve(name)
+            resolve(name)
         except (ImportError, AttributeError) as exc:
             raise AssertionError(f"{page.name}: `{name}` does not exist ({exc})") from None
 

@@ -2,29 +2,16 @@
 from __future__ import annotations
 
 import ast
-import importlib
 import re
 from pathlib import Path
 
 import pytest
+from _names import resolve
 
 ROOT = Path(__file__).resolve().parents[1]
 TEXT = (ROOT / "docs" / "paper-map.md").read_text()
 NAMES = sorted(set(re.findall(r"`(hopperflow(?:\.\w+)+)`", TEXT)))
 TESTS = sorted(set(re.findall(r"`(tests/[\w/]+\.py)::(\w+)`", TEXT)))
-
-
-def _resolve(dotted: str):
-    parts = dotted.split(".")
-    for cut in range(len(parts), 0, -1):
-        try:
-            obj = importlib.import_module(".".join(parts[:cut]))
-        except ModuleNotFoundError:
-            continue
-        for attr in parts[cut:]:
-            obj = getattr(obj, attr)
-        return obj
-    raise ImportError(dotted)
 
 
 def test_the_map_names_enough_of_the_paper():
@@ -36,7 +23,7 @@ def test_the_map_names_enough_of_the_paper():
 
 @pytest.mark.parametrize("name", NAMES)
 def test_every_named_object_exists(name):
-    _resolve(name)
+    resolve(name)
 
 
 @pytest.mark.parametrize("path,func", TESTS)

@@ -14,6 +14,7 @@ import pytest
 
 from hopperflow.errors import ParameterError
 from hopperflow.events import segment, validate_events
+from hopperflow.segmentation import Segmentation
 from hopperflow.summary import summarize_events
 from hopperflow.model import reference as R
 from hopperflow.model.langevin import demo_params, simulate_reference
@@ -171,5 +172,5 @@ def test_segmenting_in_chunks_is_segmenting_at_once(monkeypatch):
     monkeypatch.setattr(R, "_SEG_TRAJ", 7)
     ev = simulate_reference(P, 30, seed=12, dt=DT, batch=8)
     s = _run(P, 30, seed=12, dt=DT, fps=130.0, t_max=600.0, batch=8)
-    mass, offsets = s.series(0, 30, R._segment_settings(130.0, 4.0, 0.1, 5.0)["l_end"] + 8)
+    mass, offsets = s.series(0, 30, Segmentation(130.0, 4.0, 0.1, 3.0, 5.0).frames_end_quiet + 8)
     pd.testing.assert_frame_equal(ev, segment(mass, offsets=offsets))

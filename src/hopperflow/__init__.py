@@ -10,6 +10,7 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 from .errors import ConvergenceError, DataFileError, HopperflowError, ParameterError, SchemaError
+from ._lazy import submodules
 from .segmentation import Segmentation, Thresholds
 
 # Everything else is imported on first use (PEP 562), so that `import hopperflow` and the command
@@ -66,8 +67,7 @@ _LAZY = {
 }
 
 
-_SUBPACKAGES = ("arches", "cli", "dem", "events", "fit", "io", "model", "pipeline", "plots", "reproduce", "report",
-                "sweep", "video")
+_submodule = submodules(__name__)
 
 
 def __getattr__(name: str):
@@ -75,9 +75,7 @@ def __getattr__(name: str):
 
     module = _LAZY.get(name)
     if module is None:
-        if name in _SUBPACKAGES:  # hf.model.langevin, as with eager imports
-            return import_module(f".{name}", __name__)
-        raise AttributeError(f"module 'hopperflow' has no attribute {name!r}")
+        return _submodule(name)  # hf.model.langevin, as with eager imports
     value = getattr(import_module(module, __name__), name)
     globals()[name] = value  # later lookups skip this function
     return value

@@ -173,11 +173,6 @@ from .segmentation import (DEFAULT_END_QUIET, DEFAULT_MIN_FLOW_MASS, DEFAULT_MIN
                            DEFAULT_W_ZERO, METADATA_KEY, Segmentation, event_definition_from_dict)
 
 
-def _segment_settings(fps, w_zero, min_pause, end_quiet, min_flow_mass=DEFAULT_MIN_FLOW_MASS) -> dict:
-    return Segmentation(fps=fps, w_zero=w_zero, min_pause=min_pause, end_quiet=end_quiet,
-                        min_flow_mass=min_flow_mass).settings()
-
-
 def resolve_segmentation(segmentation=None, **overrides) -> Segmentation:
     """The :class:`~hopperflow.segmentation.Segmentation` a function was asked for (private).
 

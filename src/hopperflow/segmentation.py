@@ -138,7 +138,7 @@ class Segmentation:
 
     def settings(self) -> dict:
         """The values the compiled segmenter takes (private use)."""
-        return {"fps": self.fps, "w_zero": self.w_zero, "w_zero_value": self.w_zero, "min_pause": self.min_pause,
+        return {"fps": self.fps, "w_zero": self.w_zero, "min_pause": self.min_pause,
                 "end_quiet": self.end_quiet, "l_min": self.frames_min_pause, "l_end": self.frames_end_quiet,
                 "min_flow_mass": self.min_flow_mass}
 

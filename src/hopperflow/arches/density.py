@@ -96,16 +96,7 @@ class ArchDensityMap:
         uu, vv = np.meshgrid(self._uc, self._vc)  # shape (nv, nu)
         sel = (arches["status"] == "ok") & arches["outcome"].isin(["pause", "clog"])
         for row in arches.loc[sel].itertuples(index=False):
-            u = np.asarray(row.arch_u, float)
-            v = np.asarray(row.arch_v, float)
-            r = 0.5 * np.asarray(row.arch_diameter, float)
-            if self.scale == "D":
-                D = float(row.outlet_width)
-                u, v, r = u / D, v / D, r / D
-            cover = np.zeros(uu.shape, bool)
-            for uk, vk, rk in zip(u, v, r):
-                cover |= (uu - uk) ** 2 + (vv - vk) ** 2 <= rk * rk
-            self._sum[row.outcome] += cover
+            self._sum[row.outcome] += self._cover(row, uu, vv)
             self._n[row.outcome] += 1
         self._computed = True
         return self
@@ -130,19 +121,22 @@ class ArchDensityMap:
         out = np.full(len(arches), np.nan)
         sel = ((arches["status"] == "ok") & arches["outcome"].isin(["pause", "clog"])).to_numpy()
         for i, row in enumerate(arches.itertuples(index=False)):
-            if not sel[i]:
-                continue
-            u = np.asarray(row.arch_u, float)
-            v = np.asarray(row.arch_v, float)
-            r = 0.5 * np.asarray(row.arch_diameter, float)
-            if self.scale == "D":
-                D = float(row.outlet_width)
-                u, v, r = u / D, v / D, r / D
-            cover = np.zeros(uu.shape, bool)
-            for uk, vk, rk in zip(u, v, r):
-                cover |= (uu - uk) ** 2 + (vv - vk) ** 2 <= rk * rk
-            out[i] = cover.sum() * cell
+            if sel[i]:
+                out[i] = self._cover(row, uu, vv).sum() * cell
         return out
+
+    def _cover(self, row, uu, vv) -> np.ndarray:
+        """The grid cells covered by the grains of one arch (a row of an arch table)."""
+        u = np.asarray(row.arch_u, float)
+        v = np.asarray(row.arch_v, float)
+        r = 0.5 * np.asarray(row.arch_diameter, float)
+        if self.scale == "D":
+            D = float(row.outlet_width)
+            u, v, r = u / D, v / D, r / D
+        cover = np.zeros(uu.shape, bool)
+        for uk, vk, rk in zip(u, v, r):
+            cover |= (uu - uk) ** 2 + (vv - vk) ** 2 <= rk * rk
+        return cover
 
     def _need(self) -> None:
         if not self._computed:

@@ -83,14 +83,8 @@ def predict(params, definition, definition_given, seed, precision, max_flows, n,
     from ..model.predict import STATISTICS, predict as run_predict
 
     if definition.kind == "thresholds":
-        from ..model.first_passage import first_passage
-
-        fp = first_passage(params, n=n, x_stop=definition.x_stop, x_restart=definition.x_restart,
-                           min_pause=definition.min_pause, end_quiet=definition.end_quiet)
-        from ..segmentation import Thresholds
-
-        definition = Thresholds(x_stop=fp.x_stop, x_restart=fp.x_restart, min_pause=definition.min_pause,
-                                end_quiet=definition.end_quiet)
+        pr = run_predict(params, definition, n=n)
+        fp, definition = pr.first_passage, pr.event_definition
         out = {"p": fp.p, "tau_f": fp.tau_f, "tau_p": fp.tau_p, "m_f": fp.m_f, "mean_clog_time": fp.mean_clog_time,
                "mean_pauses": fp.mean_pauses, "mean_mass": fp.mean_mass,
                "mean_absorption_time": fp.mean_absorption_time, "x_stop": fp.x_stop, "x_restart": fp.x_restart,

@@ -99,9 +99,6 @@ class CalibrationResult:
     def to_toml(self, path) -> Path:
         """Write the parameters to PARAMS.toml atomically, provenance as comments (readable by
         :meth:`LangevinParams.from_toml` and ``--params``)."""
-        from ..io._atomic import atomic_path
-
-        d = self.params.to_dict()
         lines = ["# hopperflow Langevin parameters, calibrated by `hopperflow calibrate`",
                  "# units: m_L/s, s, (m_L/s)^2/s, 1/s",
                  "# targets: " + ", ".join(f"{k} = {v:.6g} +- {self.errors[k]:.3g}" for k, v in self.targets.items()),
@@ -109,16 +106,7 @@ class CalibrationResult:
                  f"# delta_tilde = {self.delta_tilde:.6g}; thresholds x_stop = {self.x_stop:.6g}, x_restart = {self.x_restart:.6g} m_L/s; "
                  f"(r0 + r1) tau_F = {self.switching:.4g}",
                  "# one-sigma: " + ", ".join(f"{k} +- {v:.3g}" for k, v in self.std.items())]
-        for k in ("x0", "tau0", "delta", "eps", "r0", "r1", "r10"):
-            lines.append(f"{k} = {d[k]!r}")
-        lines += ["", "[psi]", f'family = "{d["psi"]["family"]}"']
-        for k, v in d["psi"].items():
-            if k != "family":
-                lines.append(f"{k} = {float(v)!r}")
-        path = Path(path)
-        with atomic_path(path) as tmp:
-            tmp.write_text("\n".join(lines) + "\n")
-        return path
+        return self.params.to_toml(path, comments=lines)
 
 
 def _check_histogram(histogram):

@@ -266,10 +266,7 @@ class SegmentedCalibration:
         comments (readable by :meth:`LangevinParams.from_toml` and ``--params``)."""
         import json
 
-        from ..io._atomic import atomic_path
-
         v = self.validation
-        d = self.params.to_dict()
         lines = ["# hopperflow Langevin parameters, calibrated by `hopperflow calibrate` on the segmented simulator",
                  "# units: m_L/s, s, (m_L/s)^2/s, 1/s",
                  f"# event definition: {self.event_definition.name}",
@@ -284,16 +281,7 @@ class SegmentedCalibration:
                                                             v.backflow.get("pause_mass_p01", math.nan),
                                                             v.backflow.get("w_below", -5.0),
                                                             v.backflow.get("frac_frames_backflow", math.nan))]
-        for k in ("x0", "tau0", "delta", "eps", "r0", "r1", "r10"):
-            lines.append(f"{k} = {d[k]!r}")
-        lines += ["", "[psi]", f'family = "{d["psi"]["family"]}"']
-        for k, val in d["psi"].items():
-            if k != "family":
-                lines.append(f"{k} = {float(val)!r}")
-        path = Path(path)
-        with atomic_path(path) as tmp:
-            tmp.write_text("\n".join(lines) + "\n")
-        return path
+        return self.params.to_toml(path, comments=lines)
 
 
 def _unreachable(exc: ConvergenceError, history: list, targets: dict, definition) -> ParameterError:

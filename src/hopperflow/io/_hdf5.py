@@ -80,15 +80,18 @@ def literal_pickle(data: bytes):
 
     Examples
     --------
+    The bytes below are what ``pickle.dumps`` writes for a list of two names (protocol 0, as
+    PyTables stores pandas' column names), for ``{"a": (1, 2.5, None)}`` and for the function
+    ``print`` (protocol 2); nothing here imports :mod:`pickle`:
+
     >>> literal_pickle(b"(lp0\\nVx\\np1\\naVy\\np2\\na.")
     ['x', 'y']
-    >>> import pickle
-    >>> literal_pickle(pickle.dumps({"a": (1, 2.5, None)}, protocol=4))
+    >>> literal_pickle(b"\\x80\\x02}q\\x00X\\x01\\x00\\x00\\x00aq\\x01K\\x01G@\\x04\\x00\\x00\\x00\\x00\\x00\\x00N\\x87q\\x02s.")
     {'a': (1, 2.5, None)}
-    >>> literal_pickle(pickle.dumps(print))
+    >>> literal_pickle(b"\\x80\\x02c__builtin__\\nprint\\nq\\x00.")
     Traceback (most recent call last):
     ...
-    hopperflow.io._hdf5.PickledValue: it would import builtins.print
+    hopperflow.io._hdf5.PickledValue: it would import __builtin__.print
     """
     stack: list = []
     memo: dict = {}

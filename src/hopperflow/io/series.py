@@ -85,13 +85,7 @@ class SeriesWriter:
         h.attrs["fps"] = self.fps
         if self.params is not None:
             try:
-                from ..model.params import _KEYS
-
-                d = self.params.to_dict()
-                lines = [f"{k} = {d[k]!r}" for k in _KEYS]
-                lines += ["", "[psi]", f'family = "{d["psi"]["family"]}"']
-                lines += [f"{k} = {float(v)!r}" for k, v in d["psi"].items() if k != "family"]
-                h.attrs["params"] = "\n".join(lines) + "\n"
+                h.attrs["params"] = self.params.toml_text(comments=[])
             except Exception:  # a callable psi cannot be written; keep the file usable
                 h.attrs["params"] = ""
         h.attrs["settings"] = json.dumps(self.attrs, default=str)

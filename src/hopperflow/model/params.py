@@ -253,12 +253,12 @@ class LangevinParams:
 
         return cls.from_dict(load_toml(path), source=str(path))
 
-    def to_toml(self, path) -> Path:
-        """Write the parameters to a TOML file atomically; returns the path."""
-        from ..io._atomic import atomic_path
-
+    def toml_text(self, comments=None) -> str:
+        """The parameters as TOML text, after ``comments`` (lines starting with ``#``; default a
+        one-line header with the units)."""
         d = self.to_dict()
-        lines = ["# hopperflow Langevin parameters (units: m_L/s, s, (m_L/s)^2/s, 1/s)"]
+        lines = list(comments) if comments is not None else \
+            ["# hopperflow Langevin parameters (units: m_L/s, s, (m_L/s)^2/s, 1/s)"]
         for k in _KEYS:
             lines.append(f"{k} = {d[k]!r}")
         lines.append("")
@@ -267,8 +267,14 @@ class LangevinParams:
         for k, v in d["psi"].items():
             if k != "family":
                 lines.append(f"{k} = {float(v)!r}")
-        text = "\n".join(lines) + "\n"
+        return "\n".join(lines) + "\n"
+
+    def to_toml(self, path, *, comments=None) -> Path:
+        """Write the parameters to a TOML file atomically (after ``comments``, see
+        :meth:`toml_text`); returns the path."""
+        from ..io._atomic import atomic_path
+
         path = Path(path)
         with atomic_path(path) as tmp:
-            tmp.write_text(text)
+            tmp.write_text(self.toml_text(comments))
         return path

@@ -98,6 +98,8 @@ class Prediction:
         How the statistics were obtained.
     elapsed : float
         Wall time, s.
+    first_passage : FirstPassageResult or None
+        For threshold events, the backward equations' whole result (absorption time, thresholds).
     """
 
     values: dict
@@ -109,6 +111,7 @@ class Prediction:
     seed: int = 0
     method: str = ""
     elapsed: float = 0.0
+    first_passage: object = field(default=None, repr=False)
 
     def __getattr__(self, name):
         # p, tau_f, ... as attributes (only called when normal lookup fails)
@@ -152,7 +155,8 @@ def _series_backflow(params, n, seed, segmentation, t_max, n_threads=None):
 
 def predict(params: LangevinParams, events=None, *, seed: int = 0, rel_precision: float = 0.01,
             min_flows: int = 10_000, max_flows: int = 400_000, t_max: float = 600.0,
-            backflow: bool = True, backflow_flows: int = 1_000, n_threads: int | None = None) -> Prediction:
+            backflow: bool = True, backflow_flows: int = 1_000, n_threads: int | None = None,
+            n: int = 2000) -> Prediction:
     """The event statistics a laboratory will measure for ``params`` under a segmentation.
 
     Parameters
@@ -178,6 +182,8 @@ def predict(params: LangevinParams, events=None, *, seed: int = 0, rel_precision
         Flows of the back-flow series run.
     n_threads : int, optional
         numba threads of the simulation (does not change the result).
+    n : int
+        Grid nodes per hidden-mode state of the backward equations (threshold events only).
 
     Returns
     -------
@@ -201,7 +207,7 @@ def predict(params: LangevinParams, events=None, *, seed: int = 0, rel_precision
 
         definition = event_definition_from_dict(definition)
     if isinstance(definition, Thresholds):
-        return _predict_thresholds(params, definition, t0)
+        return _predict_thresholds(params, definition, t0, n)
     if not isinstance(definition, Segmentation):
         raise ParameterError(f"parameter 'events' must be a Segmentation or Thresholds, got {type(definition).__name__}")
     seed = count("seed", seed, minimum=0)
@@ -239,10 +245,10 @@ def predict(params: LangevinParams, events=None, *, seed: int = 0, rel_precision
                       elapsed=time.perf_counter() - t0)
 
 
-def _predict_thresholds(params, thr: Thresholds, t0) -> Prediction:
+def _predict_thresholds(params, thr: Thresholds, t0, n) -> Prediction:
     from .first_passage import first_passage
 
-    fp = first_passage(params, x_stop=thr.x_stop, x_restart=thr.x_restart, min_pause=thr.min_pause,
+    fp = first_passage(params, n=n, x_stop=thr.x_stop, x_restart=thr.x_restart, min_pause=thr.min_pause,
                        end_quiet=thr.end_quiet)
     p = fp.p
     n_mean = fp.mean_pauses
@@ -253,4 +259,5 @@ def _predict_thresholds(params, thr: Thresholds, t0) -> Prediction:
     definition = Thresholds(x_stop=fp.x_stop, x_restart=fp.x_restart, min_pause=thr.min_pause,
                             end_quiet=thr.end_quiet)
     return Prediction(values=values, stderr={k: 0.0 for k in values}, event_definition=definition,
-                      method="first-passage (backward) equations", elapsed=time.perf_counter() - t0)
+                      method="first-passage (backward) equations", elapsed=time.perf_counter() - t0,
+                      first_passage=fp)

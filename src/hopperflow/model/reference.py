@@ -19,8 +19,8 @@ import numpy as np
 import pandas as pd
 
 from .._validate import count, real
-from ..events import (DEFAULT_END_QUIET, DEFAULT_MIN_FLOW_MASS, DEFAULT_MIN_PAUSE, DEFAULT_W_ZERO,
-                      _segment_settings, segment)
+from ..events import DEFAULT_END_QUIET, DEFAULT_MIN_FLOW_MASS, DEFAULT_MIN_PAUSE, DEFAULT_W_ZERO, segment
+from ..segmentation import Segmentation
 from .params import LangevinParams
 
 __all__ = ["simulate_reference"]
@@ -362,15 +362,14 @@ def simulate_reference(params: LangevinParams, n_flows: int, *, seed, dt: float,
     dt = real("dt", dt, positive=True)
     fps = real("fps", fps, positive=True)
     t_max = real("t_max", t_max, positive=True)
-    seg = _segment_settings(fps, w_zero, min_pause, end_quiet, min_flow_mass)
+    seg = Segmentation(fps=fps, w_zero=w_zero, min_pause=min_pause, end_quiet=end_quiet, min_flow_mass=min_flow_mass)
     run = _run(params, n_flows, seed=seed, dt=dt, fps=fps, t_max=t_max, batch=batch)
-    pad = seg["l_end"] + 8
+    pad = seg.frames_end_quiet + 8
     parts = []
     for lo in range(0, n_flows, _SEG_TRAJ):
         hi = min(n_flows, lo + _SEG_TRAJ)
         mass, offsets = run.series(lo, hi, pad)
-        parts.append(segment(mass, offsets=offsets, flow_id=np.arange(lo, hi), fps=fps, w_zero=w_zero,
-                             min_pause=min_pause, end_quiet=end_quiet, min_flow_mass=min_flow_mass))
+        parts.append(segment(mass, seg, offsets=offsets, flow_id=np.arange(lo, hi)))
     ev = parts[0] if len(parts) == 1 else pd.concat(parts, ignore_index=True)
     return (ev, int(run.steps)) if return_steps else ev
 
