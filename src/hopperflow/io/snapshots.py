@@ -190,7 +190,7 @@ def validate_snapshots(snapshots: pd.DataFrame, *, source: str = "snapshots") ->
     return result
 
 
-def _read_hdf(path: Path, key: str | None) -> pd.DataFrame:
+def _read_h5(path: Path, key: str | None) -> pd.DataFrame:
     """The snapshot table of an HDF5 file, read with h5py only (nothing in the file is unpickled;
     a pickled column or attribute is refused, naming file, node and column)."""
     from ._hdf5 import read_hdf_table
@@ -230,7 +230,7 @@ def read_snapshots(path, *, key: str | None = None) -> pd.DataFrame:
         elif suffix in _CSV:
             df = pd.read_csv(path)
         elif suffix in _HDF:
-            df = _read_hdf(path, key)
+            df = _read_h5(path, key)
         else:
             raise DataFileError(f"{path}: unknown snapshot format {path.suffix!r} (use .csv, .parquet or .h5)")
     except (DataFileError, SchemaError):
