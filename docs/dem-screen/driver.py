@@ -1,14 +1,38 @@
-"""Run screen settings one after another, one LAMMPS at a time, each until its wall-clock deadline
-(checked after every completed flow, so no flow is lost).  Usage: driver.py NAME:SEED:MINUTES ..."""
-import json, sys, time
+"""Run screen settings one after another, one LAMMPS per driver, each until it has enough stops or
+its wall-clock deadline passes (both checked after every completed flow, so no flow is lost).
+
+    driver.py NAME:SEED:MINUTES[:STOPS] ...
+
+STOPS counts the engine's stops (one per clogged flow plus its pauses), which the laboratory's
+relabelling (analyze.py) changes by a few percent; ask for about 5% more than needed.  Start two
+drivers with different settings (or different seeds of one setting into separate folders, merged
+afterwards with ``hopperflow dem merge``) to use both cores.  CPU seconds per flow go to NAME.cpu.jsonl.
+"""
+import json
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+
 from hopperflow.dem import run as R
 from hopperflow.dem.config import load_dem_config
+
+HERE = Path("/work/dem-screen")
+
 
 class Stop(Exception):
     pass
 
+
 orig = R._consolidate
-state = {"deadline": 0.0, "t": 0.0, "log": None}
+state = {"deadline": 0.0, "t": 0.0, "log": None, "stops": None}
+
+
+def engine_stops(out: Path) -> int:
+    f = pd.read_parquet(out / "flows.parquet")
+    return int(f["n_pauses"].sum() + (f["status"] == "clog").sum())
+
 
 def cons(out, cfg, seed, n_req, n_done, lv):
     orig(out, cfg, seed, n_req, n_done, lv)
@@ -16,19 +40,25 @@ def cons(out, cfg, seed, n_req, n_done, lv):
     with open(state["log"], "a") as f:
         f.write(json.dumps({"n_done": n_done, "cpu_s": now - state["t"], "wall": time.time()}) + "\n")
     state["t"] = now
-    if time.time() > state["deadline"]:
+    if time.time() > state["deadline"] or (state["stops"] and engine_stops(Path(out)) >= state["stops"]):
         raise Stop
+
 
 R._consolidate = cons
 for spec in sys.argv[1:]:
-    name, seed, minutes = spec.split(":")
+    name, seed, minutes, *stops = spec.split(":")
     state["deadline"] = time.time() + 60 * float(minutes)
+    state["stops"] = int(stops[0]) if stops else None
     state["t"] = time.process_time()
-    state["log"] = f"/work/dem-screen/{name}.cpu.jsonl"
-    cfg = load_dem_config(f"/work/dem-screen/{name}.toml")
+    state["log"] = HERE / f"{name}.cpu.jsonl"
+    out = HERE / name
+    if state["stops"] and (out / "flows.parquet").exists() and engine_stops(out) >= state["stops"]:
+        print("done", name, time.ctime(), flush=True)
+        continue
+    cfg = load_dem_config(HERE / f"{name}.toml")
     print("start", name, time.ctime(), flush=True)
     try:
-        R.run_dem(cfg, n_flows=10000, seed=int(seed), out=f"/work/dem-screen/{name}")
+        R.run_dem(cfg, n_flows=10000, seed=int(seed), out=out)
     except Stop:
         pass
     print("stop", name, time.ctime(), flush=True)

@@ -1,4 +1,4 @@
-"""``hopperflow dem run``: the virtual hopper on LAMMPS (thin wrapper over :func:`hopperflow.dem.run_dem`)."""
+"""``hopperflow dem run | merge | render``: the virtual hopper on LAMMPS (thin wrappers over :mod:`hopperflow.dem`)."""
 from __future__ import annotations
 
 import click
@@ -38,7 +38,33 @@ def run_cmd(config_path, outlet_width, n_grains, n_flows, seed, out, quiet) -> N
         rows += [("mean mass per flow", float(f["mass"].mean()), "m_L"),
                  ("flows with a pause", float((f["n_pauses"] > 0).mean()), ""),
                  ("clogged", int((f["status"] == "clog").sum()), "flows")]
+        rows += _cost_rows(f)
     echo_table(rows)
+
+
+def _cost_rows(flows) -> list:
+    from ..dem import run_cost
+
+    c = run_cost(flows)
+    if not c.flows:
+        return []
+    return [("CPU time", c.cpu_h, f"h ({c.flows} timed flows)"),
+            ("CPU per flow", c.cpu_s_per_flow, "s"),
+            ("CPU per 100 stops", c.cpu_h_per_100_stops, f"h ({c.stops} engine stops)")]
+
+
+@dem.command("merge")
+@click.argument("runs", nargs=-1, required=True, type=click.Path(file_okay=False))
+@click.option("--out", "out", type=click.Path(file_okay=False), required=True, help="Folder of the merged run.")
+def merge_cmd(runs, out) -> None:
+    """Merge RUNS (one configuration, different seeds) into OUT with distinct flow, stop and particle ids."""
+    from ..dem import merge_dem_runs
+
+    res = merge_dem_runs(runs, out)
+    f = res.flows
+    rows = [("folder", str(res.out), ""), ("flows", res.n_flows, f"from {len(runs)} runs"),
+            ("stops", int(f["n_pauses"].sum() + (f["status"] == "clog").sum()), "(engine)")]
+    echo_table(rows + _cost_rows(f))
 
 
 

@@ -4,7 +4,8 @@ Needs the optional extra ``hopperflow[dem]`` (LAMMPS from PyPI, with MPICH).  Se
 
 Public names: :class:`DEMConfig` (and its sections), :func:`load_dem_config`,
 :func:`default_dem_config`, :func:`run_dem`, :class:`DEMRun`, :class:`VirtualHopper`,
-:class:`FlowResult`, :func:`mass_series_from_truth`, :func:`load_dem_sample`, :class:`LammpsError`.
+:class:`FlowResult`, :func:`mass_series_from_truth`, :func:`load_dem_sample`, :func:`merge_dem_runs`,
+:func:`run_cost`, :class:`RunCost`, :class:`LammpsError`.
 """
 from __future__ import annotations
 
@@ -20,7 +21,9 @@ from .config import (
     default_dem_config,
     load_dem_config,
 )
+from .cost import RunCost, run_cost
 from .hopper import FlowResult, VirtualHopper
+from .merge import merge_dem_runs
 from .run import DEMRun, mass_series_from_truth, run_dem
 from .sample import load_dem_sample
 
@@ -40,6 +43,9 @@ __all__ = [
     "FlowResult",
     "mass_series_from_truth",
     "load_dem_sample",
+    "merge_dem_runs",
+    "run_cost",
+    "RunCost",
     "LammpsError",
     "lammps_version",
 ]

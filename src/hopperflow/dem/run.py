@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -225,7 +226,11 @@ def run_dem(config: DEMConfig | None = None, *, n_flows: int, seed: int, out, pr
                     _bar.update(1)
                     if frame % 26 == 0:
                         _bar.set_postfix_str(f"M={mass:.1f} m_L t={frame / cfg.protocol.fps:.1f}s", refresh=False)
+            cpu0 = time.process_time()
             res = hopper.run_flow(k, progress=cb)
+            # the cost of this flow alone (the fill and the checkpoint load are not in it): LAMMPS
+            # runs in this process, so process time is the engine's CPU time
+            res.summary["cpu_s"] = float(time.process_time() - cpu0)
             _write_parquet(res.tracks, _part(out, k, "tracks"))
             _write_parquet(res.truth, _part(out, k, "truth"))
             _write_parquet(res.snapshots, _part(out, k, "snapshots"))
