@@ -167,3 +167,47 @@ def test_arches_from_tracks_events_and_mass(tmp_path, capsys):
     rc = main(["arches", str(tmp_path / "tracks.csv"), "--mass", str(tmp_path / "mass.parquet"),
                "--outlet-center", "300", "200", "--outlet-width", str(D), "--out", str(tmp_path / "x.parquet")])
     assert rc == 2 and "--events" in capsys.readouterr().err
+
+
+def welch_rows(arches: pd.DataFrame) -> dict:
+    """Clog minus pause of each Fig. 4 measure with a 95% normal interval, from the arch table alone
+    (group means and variances), the reference for ``paper_comparison`` wherever it is reported."""
+    from hopperflow.arches import ArchDensityMap
+
+    a = arches[(arches["status"] == "ok") & arches["outcome"].isin(["pause", "clog"])].copy()
+    a["size"] = ArchDensityMap().arch_sizes(a)
+    out = {}
+    for m in ("width", "height", "angle_min", "angle_std", "size"):
+        g = {k: v[m].to_numpy(float) for k, v in a.groupby("outcome")}
+        g = {k: v[np.isfinite(v)] for k, v in g.items()}
+        d = g["clog"].mean() - g["pause"].mean()
+        se = np.sqrt(g["clog"].var(ddof=1) / g["clog"].size + g["pause"].var(ddof=1) / g["pause"].size)
+        out[m] = (d, d - 1.959963985 * se, d + 1.959963985 * se, g["pause"].size, g["clog"].size)
+    return out
+
+
+def check_paper_rows(rows: list[dict], arches: pd.DataFrame) -> None:
+    """The rows name the five measures with the paper's signs, agree with :func:`welch_rows`, and
+    their verdicts follow from the interval and the sign."""
+    ref = welch_rows(arches)
+    assert [r["measure"] for r in rows] == ["width", "height", "angle_min", "angle_std", "size"]
+    signs = {"width": -1, "height": -1, "angle_min": 1, "angle_std": -1, "size": -1}
+    for r in rows:
+        d, lo, hi, n_p, n_c = ref[r["measure"]]
+        assert r["paper_sign"] == signs[r["measure"]] and r["paper"]
+        assert (r["n_pause"], r["n_clog"]) == (n_p, n_c)
+        np.testing.assert_allclose([r["difference"], r["ci_lo"], r["ci_hi"]], [d, lo, hi], rtol=1e-6, atol=1e-9)
+        excludes = 1 if lo > 0 else -1 if hi < 0 else 0  # the side of 0 the interval lies on
+        expected = "unresolved" if excludes == 0 else "agree" if excludes == r["paper_sign"] else "disagree"
+        assert r["verdict"] == expected, r["measure"]
+
+
+def test_arches_json_compares_with_the_paper(snapfile, tmp_path, capsys):
+    d, _ = snapfile
+    rc = main(["arches", str(d / "snaps.csv"), "--outlet-center", "640", "480", "--outlet-width", str(D),
+               "--out", str(tmp_path / "a.parquet"), "--json"])
+    assert rc == 0
+    rows = json.loads(capsys.readouterr().out)["paper_comparison"]
+    check_paper_rows(rows, pd.read_parquet(tmp_path / "a.parquet"))
+    # the synthetic pause arches are made wider than the clog arches, as the paper's
+    assert {r["measure"]: r["verdict"] for r in rows}["width"] == "agree"

@@ -60,3 +60,27 @@ def test_figures_and_report(run, tmp_path):
     screenshot(run.out / "report.html", png, tmp_path, size=(1100, 3000))
     img = plt.imread(png)[..., :3]
     assert img.std() > 0.05  # the page has content: text, tables and figures
+
+
+@pytest.mark.slow
+def test_arches_compared_with_the_paper(run):
+    # results.json and the report carry one row per Fig. 4 measure, each checked against the
+    # shipped sample's arches by group means and variances (test_arches_cli.welch_rows)
+    from test_arches_cli import check_paper_rows
+
+    from hopperflow.arches import find_arches
+    from hopperflow.arches.geometry import Outlet
+    from hopperflow.dem import load_dem_sample
+    from hopperflow.dem.labels import label_stops
+
+    data = json.loads((run.out / "results.json").read_text())
+    rows = data["arches_vs_paper"]
+    s = load_dem_sample()
+    lab = label_stops(s["snapshots"], s["mass"], None).drop(columns=["engine_outcome"])
+    check_paper_rows(rows, find_arches(lab, Outlet.from_meta(s["meta"])))
+    html = (run.out / "report.html").read_text()
+    assert "Arches: pauses against clogs" in html
+    for r in rows:
+        assert f"<td class='key'>{r['measure']}</td>" in html
+    if any(r["verdict"] != "agree" for r in rows):
+        assert "do not reproduce the paper" in html
