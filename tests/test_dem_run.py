@@ -25,7 +25,7 @@ def small_config() -> DEMConfig:
     return DEMConfig().replace(
         grains={"n_grains": N_GRAINS},
         cell={"width": 12.0, "height": 30.0, "outlet_width": 2.2},
-        protocol={"settle_time": 0.4, "complete_after": 1.0, "min_stop": 0.2, "snapshot_lag": 0.05,
+        protocol={"settle_time": 0.4, "complete_after": 1.0, "snapshot_lag": 0.05,
                   "start_timeout": 0.5, "max_pulses": 3, "max_flow_time": 8.0},
         output={"track_half_width": 5.0, "track_above": 6.0},
     )
@@ -247,3 +247,39 @@ def test_pipeline_mass_agrees_with_truth(run2, tmp_path):
             ends.append(float((frac * (s["diameter"].to_numpy() / 8.6) ** 2).sum()))
         expected = truth.get(fid, 0.0) + ends[1] - ends[0]
         assert pm.loc[fid] == pytest.approx(expected, abs=0.1)
+
+
+@pytest.fixture(scope="module")
+def paused(tmp_path_factory):
+    # a wider outlet than run2's: these two flows pause (seed chosen so that they do)
+    cfg = small_config().replace(cell={"outlet_width": 2.6})
+    return run_dem(cfg, n_flows=2, seed=11, out=tmp_path_factory.mktemp("dem") / "paused")
+
+
+def test_every_segmented_pause_has_a_snapshot(paused):
+    # the engine snapshots every exit gap of protocol.min_stop (0.08 s); a pause of the segmented
+    # M(t) that holds a gap that long (every pause with a stopped outlet) has its arch, labelled
+    # 'pause' (one definition of a stop); a pause of sparse exits (no such gap) has no stopped arch
+    from hopperflow.dem.labels import engine_events, label_stops, mass_from_truth
+
+    out = paused.out
+    fps = 130.0
+    flows = pd.read_parquet(out / "flows.parquet")
+    truth = pd.read_parquet(out / "truth.parquet")
+    mass = mass_from_truth(truth, flows.set_index("flow_id")["n_frames"])
+    ev = engine_events(mass)
+    lab = label_stops(pd.read_parquet(out / "snapshots.parquet"), mass).groupby("event_id").first()
+    gap_f = int(round(0.08 * fps))
+    n_stopped = 0
+    for p in ev[ev["kind"] == "pause"].itertuples():
+        lo = p.start_frame + p.start * fps - 6
+        hi = p.start_frame + (p.start + p.duration) * fps
+        fr = np.unique(truth.loc[truth["flow_id"] == p.flow_id, "frame"].to_numpy())
+        stopped = any(a >= lo and a <= hi and b - a >= gap_f for a, b in zip(fr[:-1], fr[1:]))
+        if stopped:
+            n_stopped += 1
+            here = lab[(lab["flow_id"] == p.flow_id) & (lab["outcome"] == "pause")]
+            assert ((here["frame"] >= lo) & (here["frame"] <= hi)).sum() == 1, (p.flow_id, p.start)
+    assert n_stopped >= 1  # these flows pause: the check is not empty
+    assert (lab["outcome"] == "pause").sum() == n_stopped
+    assert (lab["outcome"] == "clog").sum() == (flows["status"] == "clog").sum()

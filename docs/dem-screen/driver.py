@@ -3,8 +3,8 @@ its wall-clock deadline passes (both checked after every completed flow, so no f
 
     driver.py NAME:SEED:MINUTES[:STOPS] ...
 
-STOPS counts the engine's stops (one per clogged flow plus its pauses), which the laboratory's
-relabelling (analyze.py) changes by a few percent; ask for about 5% more than needed.  Start two
+STOPS counts the laboratory's stops: the engine's snapshots relabelled by the segmentation of M(t)
+(hopperflow.dem.labels.label_stops), counted once the engine's own count reaches STOPS.  Start two
 drivers with different settings (or different seeds of one setting into separate folders, merged
 afterwards with ``hopperflow dem merge``) to use both cores.  CPU seconds per flow go to NAME.cpu.jsonl.
 """
@@ -34,13 +34,25 @@ def engine_stops(out: Path) -> int:
     return int(f["n_pauses"].sum() + (f["status"] == "clog").sum())
 
 
+def lab_stops(out: Path) -> int:
+    from hopperflow.dem.labels import label_stops, mass_from_truth
+
+    f = pd.read_parquet(out / "flows.parquet")
+    mass = mass_from_truth(pd.read_parquet(out / "truth.parquet"), f.set_index("flow_id")["n_frames"])
+    return int(label_stops(pd.read_parquet(out / "snapshots.parquet"), mass)["event_id"].nunique())
+
+
+def enough(out: Path) -> bool:
+    return bool(state["stops"]) and engine_stops(out) >= state["stops"] and lab_stops(out) >= state["stops"]
+
+
 def cons(out, cfg, seed, n_req, n_done, lv):
     orig(out, cfg, seed, n_req, n_done, lv)
     now = time.process_time()
     with open(state["log"], "a") as f:
         f.write(json.dumps({"n_done": n_done, "cpu_s": now - state["t"], "wall": time.time()}) + "\n")
     state["t"] = now
-    if time.time() > state["deadline"] or (state["stops"] and engine_stops(Path(out)) >= state["stops"]):
+    if time.time() > state["deadline"] or enough(Path(out)):
         raise Stop
 
 
@@ -52,7 +64,7 @@ for spec in sys.argv[1:]:
     state["t"] = time.process_time()
     state["log"] = HERE / f"{name}.cpu.jsonl"
     out = HERE / name
-    if state["stops"] and (out / "flows.parquet").exists() and engine_stops(out) >= state["stops"]:
+    if (out / "flows.parquet").exists() and enough(out):
         print("done", name, time.ctime(), flush=True)
         continue
     cfg = load_dem_config(HERE / f"{name}.toml")

@@ -258,7 +258,12 @@ class ProtocolConfig:
     complete_after : float
         A flow is complete when no grain has left for this long (s); the laboratory's 5 s.
     min_stop : float
-        A gap between exits at least this long is a stop (pause or clog) (s).
+        A gap between exits at least this long is a stop, and gets a snapshot (s).  The default
+        0.08 s lies below the laboratory's shortest pause (``Segmentation.min_pause``, 0.1 s of
+        zero flow, which needs a gap of about 0.12 s between exits), so every pause the
+        segmentation finds has a snapshot; :func:`hopperflow.dem.labels.label_stops` drops the
+        shorter gaps, which lie inside a segmented flow.  Runs before this default used 0.25 s and
+        so missed the arches of the pauses between 0.1 and 0.25 s (most pauses).
     snapshot_lag : float
         The stop's snapshot is taken this long after its last exit (s), the start of the stop.
     start_timeout : float
@@ -283,7 +288,7 @@ class ProtocolConfig:
 
     settle_time: float = 1.5
     complete_after: float = 5.0
-    min_stop: float = 0.25
+    min_stop: float = 0.08
     snapshot_lag: float = 0.05
     start_timeout: float = 1.0
     max_pulses: int = 8
