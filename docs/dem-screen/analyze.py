@@ -6,7 +6,8 @@ Stops are labelled by the laboratory's segmentation (hopperflow.dem.labels.label
 arches found on the relabelled snapshots (find_arches, Outlet.from_meta), the comparison is
 hopperflow.arches.compare.paper_comparison; the bands are calibration_summary with the segmented
 events (its pause share counts every segmented pause of M(t), also the wait between the pulse and
-the first exit; 'pause_share_labelled' is the share of flows with a stop labelled pause); CPU from RUN_DIR.cpu.jsonl (written by docs/dem-screen/driver.py) where present.
+the first exit; 'pause_share_labelled' is the share of flows with a stop labelled pause); CPU from flows.parquet's cpu_s, else RUN_DIR.cpu.jsonl (docs/dem-screen/driver.py); in --markdown the
+pauses column is 'labelled (segmented)': pauses with a snapshot, and all pauses of the segmented M(t).
 One JSON line per folder.
 """
 import json
@@ -19,6 +20,7 @@ import pandas as pd
 from hopperflow.arches import find_arches
 from hopperflow.arches.compare import paper_comparison
 from hopperflow.arches.geometry import Outlet
+from hopperflow.dem import run_cost
 from hopperflow.dem.calibrate import calibration_summary
 from hopperflow.dem.labels import engine_events, label_stops, mass_from_truth
 from hopperflow.segmentation import Segmentation
@@ -63,8 +65,16 @@ def row(run):
                                       "verdict": r["verdict"], "n_pause": r["n_pause"], "n_clog": r["n_clog"]}
                        for r in pc.to_dict("records")},
     }
+    n_seg = int((ev["kind"] == "pause").sum())
+    out["segmented_pauses"] = n_seg  # of M(t); 'pauses' is those with a snapshot (a stopped outlet)
+    per_flow_stops = ev_first.groupby("flow_id").size()
+    cost = run_cost(flows, stops=per_flow_stops)
     cpu = Path(str(run) + ".cpu.jsonl")
-    if run != "sample" and cpu.exists():
+    if cost.flows:
+        out["cpu_s_per_flow"] = cost.cpu_s_per_flow
+        out["cpu_flows_logged"] = cost.flows
+        out["cpu_h_per_100_stops"] = cost.cpu_h_per_100_stops
+    elif run != "sample" and cpu.exists():
         logged = list({r["n_done"]: r for r in (json.loads(l) for l in cpu.read_text().splitlines() if l.strip())}.values())
         per_flow = float(np.mean([r["cpu_s"] for r in logged]))
         out["cpu_s_per_flow"] = per_flow
@@ -81,7 +91,7 @@ def markdown(r, name=None) -> str:
             return "-"
         return f"{c['diff']:+.2f} [{c['lo']:+.2f}, {c['hi']:+.2f}] {c['verdict']}"
     cpu = r.get("cpu_h_per_100_stops")
-    return (f"| {name or r['run']} | {r['flows']} | {r['stops']} | {r['pauses']} | {r['clogs']} | {m('width')} | "
+    return (f"| {name or r['run']} | {r['flows']} | {r['stops']} | {r['pauses']} ({r.get('segmented_pauses', '-')}) | {r['clogs']} | {m('width')} | "
             f"{m('height')} | {m('angle_min')} | {m('angle_std')} | {m('size')} | {r['mean_mass']:.0f} +- "
             f"{r['se_mass']:.0f} | {r['rate']:.0f} | {100 * r['pause_share_labelled']:.0f}% "
             f"({100 * r['pause_share_engine']:.0f}%, {100 * r['pause_share_segmented']:.0f}%) | "
