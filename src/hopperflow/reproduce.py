@@ -420,6 +420,11 @@ def _arches_stage(notes: list, progress: bool, segmentation=None):
     arches = find_arches(snaps.drop(columns=["engine_outcome"]), outlet)
     ok = arches[(arches["status"] == "ok") & arches["outcome"].isin(["pause", "clog"])]
     summary = {"arch events": int(len(arches)), "arches found": int(len(ok))}
+    from .dem.cost import run_cost
+
+    cost = run_cost(sample["flows"], stops=first.groupby("flow_id").size())
+    if cost.flows:  # samples made since the per-flow CPU time is recorded
+        summary["virtual-hopper CPU h per 100 stops"] = round(cost.cpu_h_per_100_stops, 3)
     figs = []
     if ok["outcome"].nunique() < 2:
         notes.append("arch analysis: the sample lacks pauses or clogs with a detected arch")
