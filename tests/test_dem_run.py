@@ -283,3 +283,32 @@ def test_every_segmented_pause_has_a_snapshot(paused):
     assert n_stopped >= 1  # these flows pause: the check is not empty
     assert (lab["outcome"] == "pause").sum() == n_stopped
     assert (lab["outcome"] == "clog").sum() == (flows["status"] == "clog").sum()
+
+
+def test_sample_keeps_the_field_of_view_and_the_arches(paused, tmp_path):
+    # the shipped sample keeps each snapshot's grains in the camera's field of view only; the arches
+    # found on it are those found on every grain
+    from hopperflow.arches import find_arches
+    from hopperflow.arches.geometry import Outlet
+    from hopperflow.dem.labels import label_stops, mass_from_truth
+    from hopperflow.dem.sample import make_sample
+
+    make_sample(paused.out, tmp_path)
+    small = pd.read_parquet(tmp_path / "sample_snapshots.parquet")
+    full = pd.read_parquet(paused.out / "snapshots.parquet")
+    meta = json.loads((tmp_path / "sample_meta.json").read_text())
+    fov = meta["field_of_view_mm"]
+    assert small["x"].between(*fov["x"]).all() and small["y"].between(*fov["y_up"]).all()
+    assert 0 < len(small) < len(full) and small["event_id"].nunique() == full["event_id"].nunique()
+    flows = pd.read_parquet(tmp_path / "sample_flows.parquet")
+    mass = pd.read_parquet(tmp_path / "sample_mass.parquet")
+    assert "cpu_s" in flows.columns
+    ref_mass = mass_from_truth(pd.read_parquet(paused.out / "truth.parquet"), flows.set_index("flow_id")["n_frames"])
+    np.testing.assert_allclose(mass["mass"], ref_mass["mass"], rtol=1e-6)
+    outlet = Outlet.from_meta(meta)
+    a = find_arches(label_stops(full, ref_mass).drop(columns="engine_outcome"), outlet)
+    b = find_arches(label_stops(small, mass).drop(columns="engine_outcome"), outlet)
+    assert len(a) == len(b) >= 1
+    cols = ["width", "height", "angle_min", "angle_std"]
+    assert (a["status"] == b["status"]).all()
+    np.testing.assert_allclose(b[cols].to_numpy(float), a[cols].to_numpy(float), rtol=1e-5, atol=1e-3)

@@ -47,7 +47,7 @@ def load_dem_sample() -> dict:
     return out
 
 
-def make_sample(run_dir, dest, *, max_snapshot_events: int | None = None) -> None:
+def make_sample(run_dir, dest, *, max_snapshot_events: int | None = None, window: str | None = "field_of_view") -> None:
     """Reduce a :func:`hopperflow.dem.run_dem` folder to the shipped sample files in ``dest``.
 
     Parameters
@@ -58,6 +58,11 @@ def make_sample(run_dir, dest, *, max_snapshot_events: int | None = None) -> Non
         Where the ``sample_*`` files go (``src/hopperflow/data/dem`` to update the package).
     max_snapshot_events : int, optional
         Keep at most this many stop snapshots (the first ones).
+    window : {"field_of_view", None}
+        ``"field_of_view"`` (default): keep the grains of each snapshot inside the camera's field of
+        view (``meta.json``'s ``field_of_view_mm``, the tracked window), as a laboratory's image
+        holds them; about a fifth of the grains, and the same arches (the arch and its neighbours
+        lie well inside).  ``None``: every grain.
     """
     from ..io._atomic import atomic_path
     from .run import mass_series_from_truth
@@ -70,6 +75,16 @@ def make_sample(run_dir, dest, *, max_snapshot_events: int | None = None) -> Non
     if max_snapshot_events is not None:
         keep = sorted(snaps["event_id"].unique())[:max_snapshot_events]
         snaps = snaps[snaps["event_id"].isin(keep)]
+    if window == "field_of_view":
+        fov = meta["field_of_view_mm"]
+        lo, hi = fov["y_up"]  # above the outlet line; image coordinates count down from the cell top
+        if not meta["y_up"]:
+            lo, hi = meta["cell_height_mm"] - hi, meta["cell_height_mm"] - lo
+        snaps = snaps[snaps["x"].between(*fov["x"]) & snaps["y"].between(lo, hi)]
+    elif window is not None:
+        from ..errors import ParameterError
+
+        raise ParameterError(f"window: must be 'field_of_view' or None, got {window!r}")
     mass = mass_series_from_truth(truth, flows, fps=meta["fps"])
     mass["mass"] = mass["mass"].astype("float32")
     mass["t"] = mass["t"].astype("float32")
