@@ -4,7 +4,8 @@
 ``sample_flows.parquet``: one row per flow; ``sample_snapshots.parquet``: labelled stop snapshots
 (``event_id, flow_id, frame, particle, x, y, diameter, outcome, duration``, mm, y up);
 ``sample_meta.json``: the run's metadata.  Regenerate with
-``python -m hopperflow.dem.sample OUTDIR --flows N --seed S`` (see :func:`make_sample`).
+``python -m hopperflow.dem.sample OUTDIR --flows N --seed S [--config TOML]``, or from a finished
+(e.g. merged) run ``python -m hopperflow.dem.sample RUN_DIR --no-run`` (see :func:`make_sample`).
 """
 from __future__ import annotations
 
@@ -98,14 +99,20 @@ def make_sample(run_dir, dest, *, max_snapshot_events: int | None = None, window
 
 def main(argv=None) -> None:  # pragma: no cover - a script
     ap = argparse.ArgumentParser(description="Regenerate the shipped virtual-hopper sample.")
-    ap.add_argument("run_dir", help="folder for the DEM run (resumed if present)")
+    ap.add_argument("run_dir", help="folder for the DEM run (resumed if present), or a merged run with --no-run")
     ap.add_argument("--flows", type=int, default=30)
     ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--config", default=None, help="DEM configuration TOML (default: the shipped default)")
+    ap.add_argument("--no-run", action="store_true",
+                    help="only reduce RUN_DIR as it is (e.g. a folder made by 'hopperflow dem merge')")
     ap.add_argument("--dest", default=str(Path(__file__).resolve().parents[1] / "data" / "dem"))
     a = ap.parse_args(argv)
-    from .run import run_dem
+    if not a.no_run:
+        from .config import load_dem_config
+        from .run import run_dem
 
-    run_dem(None, n_flows=a.flows, seed=a.seed, out=a.run_dir, progress=True)
+        cfg = load_dem_config(a.config) if a.config else None
+        run_dem(cfg, n_flows=a.flows, seed=a.seed, out=a.run_dir, progress=True)
     make_sample(a.run_dir, a.dest)
 
 
