@@ -286,22 +286,29 @@ def test_every_segmented_pause_has_a_snapshot(paused):
 
 
 def test_sample_keeps_the_field_of_view_and_the_arches(paused, tmp_path):
-    # the shipped sample keeps each snapshot's grains in the camera's field of view only; the arches
-    # found on it are those found on every grain
+    # without tracks the sample keeps the engine's snapshots, cropped to the camera's field of view,
+    # and the arches found on them are those found on every grain; with tracks it ships the
+    # snapshots of the segmented stops
+    import shutil
+
     from hopperflow.arches import find_arches
     from hopperflow.arches.geometry import Outlet
-    from hopperflow.dem.labels import label_stops, mass_from_truth
+    from hopperflow.dem.labels import label_stops, mass_from_truth, read_stop_snapshots
     from hopperflow.dem.sample import make_sample
 
-    make_sample(paused.out, tmp_path)
-    small = pd.read_parquet(tmp_path / "sample_snapshots.parquet")
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    for name in ("meta.json", "flows.parquet", "truth.parquet", "snapshots.parquet"):
+        shutil.copy(paused.out / name, bare / name)
+    make_sample(bare, tmp_path / "s1")
+    small = pd.read_parquet(tmp_path / "s1" / "sample_snapshots.parquet")
     full = pd.read_parquet(paused.out / "snapshots.parquet")
-    meta = json.loads((tmp_path / "sample_meta.json").read_text())
+    meta = json.loads((tmp_path / "s1" / "sample_meta.json").read_text())
     fov = meta["field_of_view_mm"]
     assert small["x"].between(*fov["x"]).all() and small["y"].between(*fov["y_up"]).all()
     assert 0 < len(small) < len(full) and small["event_id"].nunique() == full["event_id"].nunique()
-    flows = pd.read_parquet(tmp_path / "sample_flows.parquet")
-    mass = pd.read_parquet(tmp_path / "sample_mass.parquet")
+    flows = pd.read_parquet(tmp_path / "s1" / "sample_flows.parquet")
+    mass = pd.read_parquet(tmp_path / "s1" / "sample_mass.parquet")
     assert "cpu_s" in flows.columns
     ref_mass = mass_from_truth(pd.read_parquet(paused.out / "truth.parquet"), flows.set_index("flow_id")["n_frames"])
     np.testing.assert_allclose(mass["mass"], ref_mass["mass"], rtol=1e-6)
@@ -312,3 +319,48 @@ def test_sample_keeps_the_field_of_view_and_the_arches(paused, tmp_path):
     cols = ["width", "height", "angle_min", "angle_std"]
     assert (a["status"] == b["status"]).all()
     np.testing.assert_allclose(b[cols].to_numpy(float), a[cols].to_numpy(float), rtol=1e-5, atol=1e-3)
+    make_sample(paused.out, tmp_path / "s2")
+    seg = pd.read_parquet(tmp_path / "s2" / "sample_snapshots.parquet")
+    ref = read_stop_snapshots(paused.out)
+    pd.testing.assert_frame_equal(seg[["event_id", "flow_id", "frame", "particle", "outcome"]],
+                                  ref[["event_id", "flow_id", "frame", "particle", "outcome"]], check_dtype=False)
+    # loading relabels them by the same definition: every stop kept, the same outcome
+    again = label_stops(seg, pd.read_parquet(tmp_path / "s2" / "sample_mass.parquet")).groupby("event_id").first()
+    assert len(again) == ref["event_id"].nunique()
+    assert (again["outcome"] == again["engine_outcome"]).all()
+
+
+def test_stop_snapshots_from_tracks(paused):
+    # every segmented stop gets a snapshot from the tracks; where the engine took one at a stop with
+    # a stopped outlet, it is the same frame and the same grains in the field of view
+    from hopperflow.dem.labels import engine_events, label_stops, mass_from_truth, read_stop_snapshots
+
+    out = paused.out
+    flows = pd.read_parquet(out / "flows.parquet")
+    mass = mass_from_truth(pd.read_parquet(out / "truth.parquet"), flows.set_index("flow_id")["n_frames"])
+    ev = engine_events(mass)
+    snaps = read_stop_snapshots(out)
+    first = snaps.groupby("event_id").first()
+    assert (first["outcome"] == "pause").sum() == (ev["kind"] == "pause").sum()
+    assert (first["outcome"] == "clog").sum() == (flows["status"] == "clog").sum()
+    pauses = ev[ev["kind"] == "pause"].set_index(["flow_id", "segment"])["duration"]
+    got = first[first["outcome"] == "pause"].set_index(["flow_id", "segment"])["duration"]
+    pd.testing.assert_series_equal(got.sort_index(), pauses.sort_index(), check_names=False, check_index_type=False)
+    engine = pd.read_parquet(out / "snapshots.parquet")
+    lab = label_stops(engine, mass).groupby("event_id").first()
+    fov = json.loads((out / "meta.json").read_text())["field_of_view_mm"]
+    same = 0
+    for eid, r in lab.iterrows():
+        # a stop that begins with a trickle of single grains starts before the engine's exit gap;
+        # where both snapshots are at one frame they hold the same grains
+        mine = first[(first["flow_id"] == r["flow_id"]) & (first["frame"] == r["frame"])]
+        if mine.empty:
+            continue
+        assert mine["outcome"].iloc[0] == r["outcome"]
+        a = engine[engine["event_id"] == eid]
+        a = a[a["x"].between(*fov["x"]) & a["y"].between(*fov["y_up"])].sort_values("particle")
+        b = snaps[snaps["event_id"] == mine.index[0]].sort_values("particle")
+        np.testing.assert_array_equal(a["particle"].to_numpy(), b["particle"].to_numpy())
+        np.testing.assert_allclose(a[["x", "y"]].to_numpy(), b[["x", "y"]].to_numpy())
+        same += 1
+    assert same >= 1

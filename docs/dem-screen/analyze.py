@@ -1,14 +1,16 @@
-"""Screen row of one virtual-hopper run folder (issue 15): Fig. 4 against the paper and the bands.
+"""Screen row of virtual-hopper runs (issue 15): Fig. 4 against the paper and the calibration bands.
 
-    python docs/dem-screen/analyze.py RUN_DIR [RUN_DIR ...]     # or 'sample' for the shipped sample
+    python docs/dem-screen/analyze.py RUN_DIR[+RUN_DIR...] ... [--markdown]   # or 'sample'
 
-Stops are labelled by the laboratory's segmentation (hopperflow.dem.labels.label_stops), the
-arches found on the relabelled snapshots (find_arches, Outlet.from_meta), the comparison is
-hopperflow.arches.compare.paper_comparison; the bands are calibration_summary with the segmented
-events (its pause share counts every segmented pause of M(t), also the wait between the pulse and
-the first exit; 'pause_share_labelled' is the share of flows with a stop labelled pause); CPU from flows.parquet's cpu_s, else RUN_DIR.cpu.jsonl (docs/dem-screen/driver.py); in --markdown the
-pauses column is 'labelled (segmented)': pauses with a snapshot, and all pauses of the segmented M(t).
-One JSON line per folder.
+'A+B' analyses runs of one setting together (flow ids offset).  The stops are the segmented stops
+of the engine's M(t) (the laboratory's definition); their snapshots come from the tracks
+(hopperflow.dem.labels.read_stop_snapshots: the field of view at each stop) where the folder keeps
+them, else the engine's snapshots relabelled (label_stops; the shipped sample).  Arches by
+find_arches with Outlet.from_meta, the comparison by hopperflow.arches.compare.paper_comparison, the
+bands by calibration_summary with the segmented events ('pause_share_labelled': flows with a
+labelled pause; 'pause_share_engine': the engine's exit-gap rule).  CPU from flows.parquet's cpu_s
+(hopperflow.dem.run_cost over the labelled stops), else RUN_DIR.cpu.jsonl (driver.py).  In
+--markdown the pauses column is 'labelled (segmented)'.  One JSON line (or table row) per argument.
 """
 import json
 import sys
@@ -22,30 +24,49 @@ from hopperflow.arches.compare import paper_comparison
 from hopperflow.arches.geometry import Outlet
 from hopperflow.dem import run_cost
 from hopperflow.dem.calibrate import calibration_summary
-from hopperflow.dem.labels import engine_events, label_stops, mass_from_truth
+from hopperflow.dem.labels import engine_events, label_stops, mass_from_truth, read_stop_snapshots
 from hopperflow.segmentation import Segmentation
 
 
-def load(run):
+def load_one(run):
+    """snapshots of the segmented stops (from the tracks where kept, else the engine's relabelled),
+    mass, flows, meta, and whether the snapshots came from the tracks."""
     if run == "sample":
         from hopperflow.dem import load_dem_sample
 
         s = load_dem_sample()
-        return s["snapshots"], s["mass"][["flow_id", "frame", "mass"]], s["flows"], s["meta"]
+        mass = s["mass"][["flow_id", "frame", "mass"]]
+        return label_stops(s["snapshots"], mass), mass, s["flows"], s["meta"], False
     run = Path(run)
     meta = json.loads((run / "meta.json").read_text())
     flows = pd.read_parquet(run / "flows.parquet")
-    truth = pd.read_parquet(run / "truth.parquet")
-    snaps = pd.read_parquet(run / "snapshots.parquet")
-    mass = mass_from_truth(truth, flows.set_index("flow_id")["n_frames"])
-    return snaps, mass, flows, meta
+    mass = mass_from_truth(pd.read_parquet(run / "truth.parquet"), flows.set_index("flow_id")["n_frames"])
+    if (run / "tracks.parquet").exists():
+        return read_stop_snapshots(run), mass, flows, meta, True
+    return label_stops(pd.read_parquet(run / "snapshots.parquet"), mass), mass, flows, meta, False
+
+
+def load(spec):
+    """'A+B+...': runs of one setting side by side, flow and event ids offset (as hopperflow dem merge)."""
+    parts = [load_one(r) for r in spec.split("+")]
+    if len(parts) == 1:
+        return parts[0]
+    labs, masses, flowss = [], [], []
+    f_off = e_off = 0
+    for lab, mass, flows, meta, _ in parts:
+        labs.append(lab.assign(flow_id=lab["flow_id"] + f_off, event_id=lab["event_id"] + e_off))
+        masses.append(mass.assign(flow_id=mass["flow_id"] + f_off))
+        flowss.append(flows.assign(flow_id=flows["flow_id"] + f_off))
+        f_off += int(flows["flow_id"].max()) + 1
+        e_off += int(lab["event_id"].max()) + 1 if len(lab) else 0
+    return (pd.concat(labs, ignore_index=True), pd.concat(masses, ignore_index=True),
+            pd.concat(flowss, ignore_index=True), parts[0][3], all(p[4] for p in parts))
 
 
 def row(run):
-    snaps, mass, flows, meta = load(run)
+    lab, mass, flows, meta, from_tracks = load(run)
     seg = Segmentation(fps=float(meta["fps"]))
-    lab = label_stops(snaps, mass, seg)
-    arches = find_arches(lab, Outlet.from_meta(meta))
+    arches = find_arches(lab.drop(columns=[c for c in ("engine_outcome",) if c in lab.columns]), Outlet.from_meta(meta))
     pc = paper_comparison(arches)
     started = flows[flows["status"] != "no_start"]
     ev = engine_events(mass[mass["flow_id"].isin(started["flow_id"])], seg)
@@ -55,7 +76,7 @@ def row(run):
         "run": str(run), "flows": int(len(flows)),
         "stops": int(len(ev_first)), "pauses": int((ev_first["outcome"] == "pause").sum()),
         "clogs": int((ev_first["outcome"] == "clog").sum()),
-        "engine_stops": int(snaps["event_id"].nunique()),
+        "snapshots_from": "tracks" if from_tracks else "engine",
         "arches": int(len(arches)),
         "mean_mass": cal["mean_mass"], "se_mass": cal["se_mass"], "rate": cal["rate"],
         "pause_share_segmented": cal["pause_share"], "pause_share_engine": cal["engine_pause_share"],
@@ -69,7 +90,7 @@ def row(run):
     out["segmented_pauses"] = n_seg  # of M(t); 'pauses' is those with a snapshot (a stopped outlet)
     per_flow_stops = ev_first.groupby("flow_id").size()
     cost = run_cost(flows, stops=per_flow_stops)
-    cpu = Path(str(run) + ".cpu.jsonl")
+    cpu = Path(str(run).split("+")[0] + ".cpu.jsonl")
     if cost.flows:
         out["cpu_s_per_flow"] = cost.cpu_s_per_flow
         out["cpu_flows_logged"] = cost.flows

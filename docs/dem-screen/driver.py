@@ -1,10 +1,10 @@
 """Run screen settings one after another, one LAMMPS per driver, each until it has enough stops or
 its wall-clock deadline passes (both checked after every completed flow, so no flow is lost).
 
-    driver.py NAME:SEED:MINUTES[:STOPS] ...
+    driver.py NAME:SEED:MINUTES[:STOPS[:EXTRA]] ...
 
-STOPS counts the laboratory's stops: the engine's snapshots relabelled by the segmentation of M(t)
-(hopperflow.dem.labels.label_stops), counted once the engine's own count reaches STOPS.  Start two
+STOPS counts the laboratory's stops (the segmented stops of M(t)) of the run together with those of
+the folders EXTRA (runs of the same setting with other seeds, '+'-separated, analysed with it).  Start two
 drivers with different settings (or different seeds of one setting into separate folders, merged
 afterwards with ``hopperflow dem merge``) to use both cores.  CPU seconds per flow go to NAME.cpu.jsonl.
 """
@@ -26,24 +26,25 @@ class Stop(Exception):
 
 
 orig = R._consolidate
-state = {"deadline": 0.0, "t": 0.0, "log": None, "stops": None}
+state = {"deadline": 0.0, "t": 0.0, "log": None, "stops": None, "extra": []}
 
 
-def engine_stops(out: Path) -> int:
-    f = pd.read_parquet(out / "flows.parquet")
-    return int(f["n_pauses"].sum() + (f["status"] == "clog").sum())
-
-
-def lab_stops(out: Path) -> int:
-    from hopperflow.dem.labels import label_stops, mass_from_truth
+def seg_stops(out: Path) -> int:
+    """The segmented stops of a run: pauses of M(t) plus one clog per complete flow (the stops
+    that analyze.py takes from the tracks)."""
+    from hopperflow.dem.labels import engine_events, mass_from_truth
 
     f = pd.read_parquet(out / "flows.parquet")
-    mass = mass_from_truth(pd.read_parquet(out / "truth.parquet"), f.set_index("flow_id")["n_frames"])
-    return int(label_stops(pd.read_parquet(out / "snapshots.parquet"), mass)["event_id"].nunique())
+    if not len(f):
+        return 0
+    ev = engine_events(mass_from_truth(pd.read_parquet(out / "truth.parquet"), f.set_index("flow_id")["n_frames"]))
+    last = ev.groupby("flow_id").last()
+    return int((ev["kind"] == "pause").sum() + (~last["censored"].astype(bool)).sum())
 
 
 def enough(out: Path) -> bool:
-    return bool(state["stops"]) and engine_stops(out) >= state["stops"] and lab_stops(out) >= state["stops"]
+    have = sum(seg_stops(d) for d in [out, *state["extra"]] if (d / "flows.parquet").exists())
+    return bool(state["stops"]) and have >= state["stops"]
 
 
 def cons(out, cfg, seed, n_req, n_done, lv):
@@ -58,9 +59,10 @@ def cons(out, cfg, seed, n_req, n_done, lv):
 
 R._consolidate = cons
 for spec in sys.argv[1:]:
-    name, seed, minutes, *stops = spec.split(":")
+    name, seed, minutes, *rest = spec.split(":")
     state["deadline"] = time.time() + 60 * float(minutes)
-    state["stops"] = int(stops[0]) if stops else None
+    state["stops"] = int(rest[0]) if rest else None
+    state["extra"] = [Path(p) for p in rest[1].split("+")] if len(rest) > 1 else []
     state["t"] = time.process_time()
     state["log"] = HERE / f"{name}.cpu.jsonl"
     out = HERE / name

@@ -2,9 +2,11 @@
 
 The engine takes a snapshot at every gap between grain exits (``protocol.min_stop``) and labels
 it by its own exit-gap rule; what a laboratory calls a pause or a clog is instead decided by the
-segmentation of the mass series (:class:`hopperflow.Segmentation`).  :func:`label_stops`
-re-labels the snapshots by the segmented events of the run's M(t), so the arch statistics mean
-the same stops as every other statistic of hopperflow.
+segmentation of the mass series (:class:`hopperflow.Segmentation`).  :func:`stop_snapshots`
+takes the snapshot of every segmented stop from the grains' tracks (every frame of the camera's
+field of view), so the arch statistics mean exactly the stops of every other statistic of
+hopperflow; :func:`label_stops` re-labels the engine's own snapshots where no tracks are kept (it
+cannot see a segmented pause without an exit gap of ``min_stop``: a trickle of single grains).
 """
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ import pandas as pd
 from ..errors import SchemaError
 from ..segmentation import Segmentation
 
-__all__ = ["label_stops", "mass_from_truth", "engine_events"]
+__all__ = ["label_stops", "mass_from_truth", "engine_events", "stop_snapshots", "read_stop_snapshots"]
 
 #: A snapshot taken this many frames before the segmented stop's start still belongs to it: the
 #: five-frame slope sees the last exit up to two frames late, and the engine's snapshot lag is
@@ -178,3 +180,114 @@ def label_stops(snapshots: pd.DataFrame, mass: pd.DataFrame, segmentation: Segme
         out = out.rename(columns={"outcome": "engine_outcome"})
     out = out.drop(columns=[c for c in ("duration",) if c in out.columns]).merge(lab, on="event_id", how="left")
     return with_event_definition(out.reset_index(drop=True), seg)
+
+
+def _stop_frames(ev: pd.DataFrame, mass: pd.DataFrame, seg: Segmentation, lag: float) -> pd.DataFrame:
+    """One row per segmented stop: ``flow_id, segment, outcome, duration, start_frame, frame``."""
+    fps = seg.fps
+    lag_f = int(round(lag * fps))
+    rows = []
+    for fid, g in ev.groupby("flow_id", sort=True):
+        f0 = int(g["start_frame"].iloc[0])
+        m = mass[mass["flow_id"] == fid].sort_values("frame")
+        frames = m["frame"].to_numpy(np.int64)
+        exits = frames[1:][np.diff(m["mass"].to_numpy(float)) > 0]
+        last_frame = int(frames[-1]) if frames.size else f0
+        stops = [(int(r.segment), "pause", float(r.duration), f0 + int(round(r.start * fps)),
+                  f0 + int(round((r.start + r.duration) * fps))) for r in g.itertuples(index=False) if r.kind == "pause"]
+        last = g.iloc[-1]
+        if not bool(last["censored"]):
+            stops.append((int(last["segment"]) + 1, "clog", float("nan"),
+                          f0 + int(round((last["start"] + last["duration"]) * fps)), last_frame + 1))
+        for segno, kind, dur, start, end in stops:
+            before = exits[exits <= start]
+            # as the engine's rule: lag after the last exit, inside the stop
+            fr = max(start, int(before[-1]) + lag_f if before.size else start)
+            rows.append((int(fid), segno, kind, dur, start, min(fr, max(start, min(end, last_frame + 1) - 1))))
+    return pd.DataFrame(rows, columns=["flow_id", "segment", "outcome", "duration", "start_frame", "frame"])
+
+
+def stop_snapshots(tracks: pd.DataFrame, mass: pd.DataFrame, segmentation: Segmentation | None = None, *,
+                   lag: float = 0.05) -> pd.DataFrame:
+    """The snapshot of every segmented stop (pause or clog), taken from the grains' tracks.
+
+    Parameters
+    ----------
+    tracks : pandas.DataFrame
+        ``flow_id, frame, particle, x, y, diameter`` (mm) of the grains in the field of view at
+        every frame (a virtual-hopper run's ``tracks.parquet``).
+    mass : pandas.DataFrame
+        ``flow_id, frame, mass`` (m_L), frames from each record's start (:func:`mass_from_truth`).
+    segmentation : Segmentation, optional
+        The event definition (default ``Segmentation()``).
+    lag : float
+        The snapshot is taken this long after the last exit before the stop, and not before the
+        stop's first frame nor after its last (s); the engine's ``protocol.snapshot_lag``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``event_id, flow_id, frame, particle, x, y, diameter, outcome, duration, segment``: the
+        grains at each stop's snapshot frame; ``outcome`` 'pause' or 'clog', ``duration`` the
+        pause's (s; NaN for clogs), ``segment`` the stop's segment number in the event table (a
+        clog: one after the last flow segment); ``event_id`` numbers the stops in flow order.
+        ``attrs`` record the segmentation.
+
+    Examples
+    --------
+    >>> w = np.r_[np.zeros(3), np.full(60, 60.0), np.zeros(40), np.full(60, 60.0), np.zeros(700)]
+    >>> m = pd.DataFrame({"flow_id": 0, "frame": np.arange(w.size), "mass": np.r_[0.0, np.cumsum(w)[:-1] / 130]})
+    >>> tr = pd.DataFrame({"flow_id": 0, "frame": np.arange(w.size), "particle": 1, "x": 0.0, "y": 5.0,
+    ...                    "diameter": 8.6})
+    >>> snaps = stop_snapshots(tr, m)
+    >>> snaps["outcome"].tolist(), snaps["frame"].tolist()
+    (['pause', 'clog'], [69, 169])
+    """
+    from ..events import with_event_definition
+
+    seg = Segmentation() if segmentation is None else segmentation
+    for col in ("flow_id", "frame", "particle", "x", "y", "diameter"):
+        if col not in tracks.columns:
+            raise SchemaError(f"tracks: missing column {col!r}")
+    for col in ("flow_id", "frame", "mass"):
+        if col not in mass.columns:
+            raise SchemaError(f"mass series: missing column {col!r}")
+    stops = _stop_frames(engine_events(mass, seg), mass, seg, lag)
+    stops.insert(0, "event_id", np.arange(len(stops), dtype=np.int64))
+    out = tracks[["flow_id", "frame", "particle", "x", "y", "diameter"]].merge(
+        stops[["event_id", "flow_id", "frame", "outcome", "duration", "segment"]], on=["flow_id", "frame"], how="inner")
+    out = out[["event_id", "flow_id", "frame", "particle", "x", "y", "diameter", "outcome", "duration", "segment"]]
+    out = out.sort_values(["event_id", "particle"], kind="stable").reset_index(drop=True)
+    return with_event_definition(out.astype({"event_id": np.int64, "flow_id": np.int32, "frame": np.int32}), seg)
+
+
+def read_stop_snapshots(run_dir, segmentation: Segmentation | None = None) -> pd.DataFrame:
+    """:func:`stop_snapshots` of a run folder (``tracks.parquet``, ``truth.parquet``, ``flows.parquet``).
+
+    Only the tracks' rows at the snapshot frames are read, so a run of hundreds of flows fits in
+    memory.  The lag is the run's ``protocol.snapshot_lag``.
+    """
+    import json
+    from pathlib import Path
+
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    run = Path(run_dir)
+    meta = json.loads((run / "meta.json").read_text())
+    seg = Segmentation(fps=float(meta["fps"])) if segmentation is None else segmentation
+    flows = pd.read_parquet(run / "flows.parquet")
+    mass = mass_from_truth(pd.read_parquet(run / "truth.parquet"), flows.set_index("flow_id")["n_frames"])
+    lag = float(meta.get("config", {}).get("protocol", {}).get("snapshot_lag", 0.05))
+    stops = _stop_frames(engine_events(mass, seg), mass, seg, lag)
+    keys = pa.array((stops["flow_id"].to_numpy(np.int64) << 32) + stops["frame"].to_numpy(np.int64))
+    f = pq.ParquetFile(run / "tracks.parquet")
+    parts = []
+    for g in range(f.num_row_groups):
+        t = f.read_row_group(g)
+        k = pc.add(pc.shift_left(pc.cast(t.column("flow_id"), pa.int64()), 32), pc.cast(t.column("frame"), pa.int64()))
+        parts.append(t.filter(pc.is_in(k, value_set=keys)).to_pandas())
+    tracks = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(
+        columns=["flow_id", "frame", "particle", "x", "y", "diameter"])
+    return stop_snapshots(tracks, mass, seg, lag=lag)

@@ -63,16 +63,31 @@ def make_sample(run_dir, dest, *, max_snapshot_events: int | None = None, window
         ``"field_of_view"`` (default): keep the grains of each snapshot inside the camera's field of
         view (``meta.json``'s ``field_of_view_mm``, the tracked window), as a laboratory's image
         holds them; about a fifth of the grains, and the same arches (the arch and its neighbours
-        lie well inside).  ``None``: every grain.
+        lie well inside).  ``None``: every grain of the engine's snapshots.
+
+    Notes
+    -----
+    Where ``run_dir`` keeps its tracks, the shipped snapshots are those of the segmented stops
+    (:func:`hopperflow.dem.labels.read_stop_snapshots`: every pause and clog of the laboratory's
+    definition, the field of view only, labelled, with their ``segment``); otherwise the engine's own
+    snapshots, which :func:`hopperflow.dem.labels.label_stops` relabels when they are loaded.
     """
     from ..io._atomic import atomic_path
     from .run import mass_series_from_truth
 
     run_dir, dest = Path(run_dir), Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
     meta = json.loads((run_dir / "meta.json").read_text())
     flows = pd.read_parquet(run_dir / "flows.parquet")
     truth = pd.read_parquet(run_dir / "truth.parquet")
-    snaps = pd.read_parquet(run_dir / "snapshots.parquet")
+    if (run_dir / "tracks.parquet").exists():
+        # the snapshot of every stop of the laboratory's segmentation, from the tracked field of view
+        from .labels import read_stop_snapshots
+
+        snaps = read_stop_snapshots(run_dir)
+        snaps.attrs = {}
+    else:
+        snaps = pd.read_parquet(run_dir / "snapshots.parquet")
     if max_snapshot_events is not None:
         keep = sorted(snaps["event_id"].unique())[:max_snapshot_events]
         snaps = snaps[snaps["event_id"].isin(keep)]
