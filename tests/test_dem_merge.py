@@ -131,3 +131,13 @@ def test_cli_merge_prints_cost(two_runs, tmp_path, capsys):
     assert rc in (0, None)
     assert "CPU per 100 stops" in out and "from 2 runs" in out
     assert np.isfinite(run_cost(pd.read_parquet(tmp_path / "m" / "flows.parquet")).cpu_h_per_100_stops)
+
+
+def test_runs_differing_in_the_snapshot_rule_merge(two_runs, tmp_path):
+    # protocol.min_stop decides only when the engine takes its own snapshots, not the motion
+    d, a, b = two_runs
+    c = run_dem(small_config().replace(protocol={"min_stop": 0.25}), n_flows=1, seed=25, out=tmp_path / "c")
+    res = merge_dem_runs([a.out, c.out], tmp_path / "ac")
+    assert res.n_flows == 3
+    rules = [m["snapshot_rule"]["protocol.min_stop"] for m in json.loads((tmp_path / "ac" / "meta.json").read_text())["merged_from"]]
+    assert rules == [0.08, 0.25]

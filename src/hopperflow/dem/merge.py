@@ -25,6 +25,10 @@ from .run import FORMAT, DEMRun
 __all__ = ["merge_dem_runs"]
 
 _TABLES = ("flows", "truth", "snapshots", "tracks")
+#: Keys that decide only when the engine takes its own snapshots, not the grains' motion: runs that
+#: differ in them alone are runs of one setting (their stops are taken from the tracks,
+#: :func:`hopperflow.dem.labels.read_stop_snapshots`); each source's values are recorded.
+SNAPSHOT_KEYS = ("protocol.min_stop", "protocol.snapshot_lag")
 # the id columns that are offset in each table
 _IDS = {"flows": ("flow_id",), "truth": ("flow_id", "particle"), "snapshots": ("event_id", "flow_id", "particle"),
         "tracks": ("flow_id", "particle")}
@@ -56,6 +60,12 @@ def _config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
         elif va != vb:
             out.append(f"{prefix}{k}")
     return out
+
+
+def _get(cfg: dict, dotted: str):
+    for k in dotted.split("."):
+        cfg = cfg[k]
+    return cfg
 
 
 def _max_id(path: Path, col: str) -> int:
@@ -99,7 +109,8 @@ def merge_dem_runs(runs, out) -> DEMRun:
     Raises
     ------
     ParameterError
-        Fewer than two runs, a folder given twice, configurations that differ (the keys are named),
+        Fewer than two runs, a folder given twice, configurations that differ (the keys are named;
+        :data:`SNAPSHOT_KEYS`, which decide only the engine's own snapshots, may differ),
         a seed used twice (the flows would be copies), or ``out`` among the sources.
     DataFileError
         A folder that is not a complete run.
@@ -125,7 +136,7 @@ def merge_dem_runs(runs, out) -> DEMRun:
     metas = [_read_meta(r) for r in runs]
     cfgs = [DEMConfig.from_dict(m["config"]).to_dict() for m in metas]
     for r, c in zip(runs[1:], cfgs[1:]):
-        diff = _config_diff(cfgs[0], c)
+        diff = [k for k in _config_diff(cfgs[0], c) if k not in SNAPSHOT_KEYS]
         if diff:
             raise ParameterError(f"{r}: another configuration than {runs[0]} (differs in {', '.join(diff)})")
     seeds = [int(m["seed"]) if not isinstance(m["seed"], list) else None for m in metas]
@@ -171,8 +182,9 @@ def merge_dem_runs(runs, out) -> DEMRun:
         "n_flows_completed": n_done,
         "merged_from": [{"path": os.fspath(r), "seed": s, "n_flows": int(m["n_flows_completed"]),
                          "flow_id_offset": fo, "event_id_offset": eo, "particle_offset": po,
-                         "hopperflow_version": m.get("hopperflow_version"), "lammps_version": m.get("lammps_version")}
-                        for r, s, m, fo, eo, po in zip(runs, seeds, metas, flow_off, event_off, part_off)],
+                         "hopperflow_version": m.get("hopperflow_version"), "lammps_version": m.get("lammps_version"),
+                         "snapshot_rule": {k: _get(c, k) for k in SNAPSHOT_KEYS}}
+                        for r, s, m, fo, eo, po, c in zip(runs, seeds, metas, flow_off, event_off, part_off, cfgs)],
     })
     with atomic_path(out / "meta.json") as tmp:
         tmp.write_text(json.dumps(meta, indent=2, allow_nan=False))
