@@ -10,7 +10,8 @@ find_arches with Outlet.from_meta, the comparison by hopperflow.arches.compare.p
 bands by calibration_summary with the segmented events ('pause_share_labelled': flows with a
 labelled pause; 'pause_share_engine': the engine's exit-gap rule).  CPU from flows.parquet's cpu_s
 (hopperflow.dem.run_cost over the labelled stops), else RUN_DIR.cpu.jsonl (driver.py).  In
---markdown the pauses column is 'labelled (segmented)'.  One JSON line (or table row) per argument.
+--markdown the pauses column is 'labelled (segmented)'.  --by-duration: the measures' means for
+clogs and for pauses by duration instead.  One JSON line (or table row) per argument.
 """
 import json
 import sys
@@ -19,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hopperflow.arches import find_arches
+from hopperflow.arches import ArchDensityMap, find_arches
 from hopperflow.arches.compare import paper_comparison
 from hopperflow.arches.geometry import Outlet
 from hopperflow.dem import run_cost
@@ -119,8 +120,37 @@ def markdown(r, name=None) -> str:
             f"{'-' if cpu is None else f'{cpu:.2f}'} |")
 
 
+def r_name(spec: str) -> str:
+    return "+".join(Path(p).name for p in spec.split("+"))
+
+
+def by_duration(run) -> pd.DataFrame:
+    """Mean of each measure for clogs and for pauses by duration (< 0.2 s, 0.2-1 s, > 1 s)."""
+    lab, mass, flows, meta, _ = load(run)
+    arches = find_arches(lab.drop(columns=[c for c in ("engine_outcome",) if c in lab.columns]), Outlet.from_meta(meta))
+    arches = arches[arches["status"] == "ok"].copy()
+    arches["size"] = ArchDensityMap().arch_sizes(arches)
+    dur = arches["event_id"].map(lab.groupby("event_id")["duration"].first())
+    arches["stop"] = np.where(arches["outcome"] == "clog", "clog",
+                              np.where(dur < 0.2, "pause < 0.2 s", np.where(dur < 1.0, "pause 0.2-1 s", "pause > 1 s")))
+    cols = ["width", "height", "angle_min", "angle_std", "size", "n_grains"]
+    g = arches.groupby("stop")
+    return g[cols].mean().assign(n=g.size())
+
+
 if __name__ == "__main__":
     md = "--markdown" in sys.argv
+    if "--by-duration" in sys.argv:
+        for r in [a for a in sys.argv[1:] if not a.startswith("--")]:
+            t = by_duration(r)
+            if md:  # a docs table without tabulate
+                head = "| stop | " + " | ".join(t.columns) + " |\n|---|" + "---|" * len(t.columns)
+                body = "\n".join(f"| {i} | " + " | ".join(f"{v:.2f}" if c != "n" else f"{int(v)}" for c, v in r.items()) + " |"
+                                 for i, r in t.iterrows())
+                print(f"{r_name(r)}:\n{head}\n{body}", flush=True)
+            else:
+                print(f"{r_name(r)}:\n{t.round(2).to_string()}", flush=True)
+        sys.exit(0)
     for r in [a for a in sys.argv[1:] if a != "--markdown"]:
         res = row(r)
         print(markdown(res, Path(r).name) if md else json.dumps(res, default=float), flush=True)
