@@ -102,7 +102,7 @@ def make_sample(run_dir, dest, *, max_snapshot_events: int | None = None, window
 
         raise ParameterError(f"window: must be 'field_of_view' or None, got {window!r}")
     mass = mass_series_from_truth(truth, flows, fps=meta["fps"])
-    mass["mass"] = mass["mass"].astype("float32")
+    # M(t) in full precision: the shipped stops are the segmentation of exactly this series
     mass["t"] = mass["t"].astype("float32")
     snaps = snaps.astype({"x": "float32", "y": "float32", "diameter": "float32"})
     for name, df in (("mass", mass), ("flows", flows), ("snapshots", snaps)):
