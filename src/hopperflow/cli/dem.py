@@ -59,11 +59,12 @@ def _cost_rows(flows) -> list:
 def merge_cmd(runs, out) -> None:
     """Merge RUNS (one configuration, different seeds) into OUT with distinct flow, stop and particle ids."""
     from ..dem import merge_dem_runs
+    from ..dem.cost import engine_stops
 
     res = merge_dem_runs(runs, out)
     f = res.flows
     rows = [("folder", str(res.out), ""), ("flows", res.n_flows, f"from {len(runs)} runs"),
-            ("stops", int(f["n_pauses"].sum() + (f["status"] == "clog").sum()), "(engine)")]
+            ("stops", int(engine_stops(f).sum()), "(engine)")]
     echo_table(rows + _cost_rows(f))
 
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-__all__ = ["RunCost", "run_cost"]
+__all__ = ["RunCost", "run_cost", "engine_stops"]
 
 
 @dataclass(frozen=True)
@@ -32,6 +32,17 @@ class RunCost:
     cpu_h: float
     cpu_s_per_flow: float
     cpu_h_per_100_stops: float
+
+
+def engine_stops(flows: pd.DataFrame) -> np.ndarray:
+    """The engine's stops of each flow: its pauses, plus one for a flow that ended in a clog.
+
+    Examples
+    --------
+    >>> engine_stops(pd.DataFrame({"status": ["clog", "truncated"], "n_pauses": [2, 1]})).tolist()
+    [3, 1]
+    """
+    return flows["n_pauses"].to_numpy() + (flows["status"] == "clog").to_numpy()
 
 
 def run_cost(flows: pd.DataFrame, stops: pd.Series | None = None) -> RunCost:
@@ -61,7 +72,7 @@ def run_cost(flows: pd.DataFrame, stops: pd.Series | None = None) -> RunCost:
     cpu = flows["cpu_s"] if "cpu_s" in flows else pd.Series(np.nan, index=flows.index)
     timed = flows[cpu.notna().to_numpy()]
     if stops is None:
-        per = timed["n_pauses"].to_numpy() + (timed["status"] == "clog").to_numpy()
+        per = engine_stops(timed)
     else:
         per = stops.reindex(timed["flow_id"]).fillna(0).to_numpy()
     n_stops = int(per.sum())

@@ -187,9 +187,10 @@ def _stop_frames(ev: pd.DataFrame, mass: pd.DataFrame, seg: Segmentation, lag: f
     fps = seg.fps
     lag_f = int(round(lag * fps))
     rows = []
+    by_flow = dict(tuple(mass.sort_values(["flow_id", "frame"], kind="stable").groupby("flow_id", sort=False)))
     for fid, g in ev.groupby("flow_id", sort=True):
         f0 = int(g["start_frame"].iloc[0])
-        m = mass[mass["flow_id"] == fid].sort_values("frame")
+        m = by_flow[fid]
         frames = m["frame"].to_numpy(np.int64)
         exits = frames[1:][np.diff(m["mass"].to_numpy(float)) > 0]
         last_frame = int(frames[-1]) if frames.size else f0
@@ -243,8 +244,6 @@ def stop_snapshots(tracks: pd.DataFrame, mass: pd.DataFrame, segmentation: Segme
     >>> snaps["outcome"].tolist(), snaps["frame"].tolist()
     (['pause', 'clog'], [69, 169])
     """
-    from ..events import with_event_definition
-
     seg = Segmentation() if segmentation is None else segmentation
     for col in ("flow_id", "frame", "particle", "x", "y", "diameter"):
         if col not in tracks.columns:
@@ -252,8 +251,14 @@ def stop_snapshots(tracks: pd.DataFrame, mass: pd.DataFrame, segmentation: Segme
     for col in ("flow_id", "frame", "mass"):
         if col not in mass.columns:
             raise SchemaError(f"mass series: missing column {col!r}")
-    stops = _stop_frames(engine_events(mass, seg), mass, seg, lag)
-    stops.insert(0, "event_id", np.arange(len(stops), dtype=np.int64))
+    return _snapshots_at(tracks, _stop_frames(engine_events(mass, seg), mass, seg, lag), seg)
+
+
+def _snapshots_at(tracks: pd.DataFrame, stops: pd.DataFrame, seg: Segmentation) -> pd.DataFrame:
+    """The tracks' rows at each stop's snapshot frame, with the stop's labels (:func:`stop_snapshots`)."""
+    from ..events import with_event_definition
+
+    stops = stops.assign(event_id=np.arange(len(stops), dtype=np.int64))
     out = tracks[["flow_id", "frame", "particle", "x", "y", "diameter"]].merge(
         stops[["event_id", "flow_id", "frame", "outcome", "duration", "segment"]], on=["flow_id", "frame"], how="inner")
     out = out[["event_id", "flow_id", "frame", "particle", "x", "y", "diameter", "outcome", "duration", "segment"]]
@@ -270,17 +275,20 @@ def read_stop_snapshots(run_dir, segmentation: Segmentation | None = None) -> pd
     import json
     from pathlib import Path
 
+    run = Path(run_dir)
+    flows = pd.read_parquet(run / "flows.parquet")
+    mass = mass_from_truth(pd.read_parquet(run / "truth.parquet"), flows.set_index("flow_id")["n_frames"])
+    return _read_stop_snapshots(run, json.loads((run / "meta.json").read_text()), mass, segmentation)
+
+
+def _read_stop_snapshots(run, meta: dict, mass: pd.DataFrame, segmentation: Segmentation | None) -> pd.DataFrame:
     import pyarrow as pa
     import pyarrow.compute as pc
     import pyarrow.parquet as pq
 
-    run = Path(run_dir)
-    meta = json.loads((run / "meta.json").read_text())
     seg = Segmentation(fps=float(meta["fps"])) if segmentation is None else segmentation
-    flows = pd.read_parquet(run / "flows.parquet")
-    mass = mass_from_truth(pd.read_parquet(run / "truth.parquet"), flows.set_index("flow_id")["n_frames"])
     lag = float(meta.get("config", {}).get("protocol", {}).get("snapshot_lag", 0.05))
-    stops = _stop_frames(engine_events(mass, seg), mass, seg, lag)
+    stops = _stop_frames(engine_events(mass[["flow_id", "frame", "mass"]], seg), mass, seg, lag)
     keys = pa.array((stops["flow_id"].to_numpy(np.int64) << 32) + stops["frame"].to_numpy(np.int64))
     f = pq.ParquetFile(run / "tracks.parquet")
     parts = []
@@ -290,4 +298,4 @@ def read_stop_snapshots(run_dir, segmentation: Segmentation | None = None) -> pd
         parts.append(t.filter(pc.is_in(k, value_set=keys)).to_pandas())
     tracks = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(
         columns=["flow_id", "frame", "particle", "x", "y", "diameter"])
-    return stop_snapshots(tracks, mass, seg, lag=lag)
+    return _snapshots_at(tracks, stops, seg)

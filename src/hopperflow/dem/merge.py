@@ -139,9 +139,10 @@ def merge_dem_runs(runs, out) -> DEMRun:
         diff = [k for k in _config_diff(cfgs[0], c) if k not in SNAPSHOT_KEYS]
         if diff:
             raise ParameterError(f"{r}: another configuration than {runs[0]} (differs in {', '.join(diff)})")
-    seeds = [int(m["seed"]) if not isinstance(m["seed"], list) else None for m in metas]
-    if None in seeds:
-        raise ParameterError(f"{runs[seeds.index(None)]}: is itself a merge; merge its source runs instead")
+    for r, m in zip(runs, metas):
+        if "merged_from" in m:
+            raise ParameterError(f"{r}: is itself a merge; merge its source runs instead")
+    seeds = [int(m["seed"]) for m in metas]
     if len(set(seeds)) < len(seeds):
         dup = next(s for s in seeds if seeds.count(s) > 1)
         raise ParameterError(f"runs: seed {dup} is used twice (the flows would be copies); merge runs of different seeds")

@@ -80,11 +80,12 @@ def make_sample(run_dir, dest, *, max_snapshot_events: int | None = None, window
     meta = json.loads((run_dir / "meta.json").read_text())
     flows = pd.read_parquet(run_dir / "flows.parquet")
     truth = pd.read_parquet(run_dir / "truth.parquet")
+    mass = mass_series_from_truth(truth, flows, fps=meta["fps"])
     if (run_dir / "tracks.parquet").exists():
         # the snapshot of every stop of the laboratory's segmentation, from the tracked field of view
-        from .labels import read_stop_snapshots
+        from .labels import _read_stop_snapshots
 
-        snaps = read_stop_snapshots(run_dir)
+        snaps = _read_stop_snapshots(run_dir, meta, mass, None)
         snaps.attrs = {}
     else:
         snaps = pd.read_parquet(run_dir / "snapshots.parquet")
@@ -101,7 +102,6 @@ def make_sample(run_dir, dest, *, max_snapshot_events: int | None = None, window
         from ..errors import ParameterError
 
         raise ParameterError(f"window: must be 'field_of_view' or None, got {window!r}")
-    mass = mass_series_from_truth(truth, flows, fps=meta["fps"])
     # M(t) in full precision: the shipped stops are the segmentation of exactly this series
     mass["t"] = mass["t"].astype("float32")
     snaps = snaps.astype({"x": "float32", "y": "float32", "diameter": "float32"})
