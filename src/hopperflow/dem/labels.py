@@ -25,7 +25,10 @@ _EARLY_FRAMES = 6
 
 
 def mass_from_truth(truth: pd.DataFrame, n_frames: pd.Series) -> pd.DataFrame:
-    """M(t) per flow (``flow_id, frame, t-less``) from the engine's exits (``flow_id, frame, mass``).
+    """M(t) per flow from the engine's exits (``flow_id, frame, mass``), indexed by frame.
+
+    The same series as :func:`hopperflow.dem.mass_series_from_truth`, without its time column; an
+    exit recorded at or after a flow's last frame counts in the last frame.
 
     Parameters
     ----------
@@ -45,13 +48,28 @@ def mass_from_truth(truth: pd.DataFrame, n_frames: pd.Series) -> pd.DataFrame:
     >>> mass_from_truth(tr, pd.Series({0: 5}))["mass"].tolist()
     [0.0, 1.0, 1.0, 1.5, 1.5]
     """
-    parts = []
-    for fid, n in n_frames.items():
-        sub = truth[truth["flow_id"] == fid]
-        m = np.zeros(int(n))
-        np.add.at(m, np.clip(sub["frame"].to_numpy(np.int64), 0, int(n) - 1), sub["mass"].to_numpy(float))
-        parts.append(pd.DataFrame({"flow_id": int(fid), "frame": np.arange(int(n)), "mass": np.cumsum(m)}))
-    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame({"flow_id": [], "frame": [], "mass": []})
+    fid, frame, m = _cumulative_mass(truth, n_frames.index.to_numpy(), n_frames.to_numpy())
+    return pd.DataFrame({"flow_id": fid, "frame": frame, "mass": m})
+
+
+def _cumulative_mass(truth: pd.DataFrame, flow_ids: np.ndarray, n_frames: np.ndarray):
+    """The one construction of M(t) from the exits: flow ids, frames and cumulative mass (m_L) of
+    every frame of every flow, in the order of ``flow_ids``.  An exit recorded at or after a
+    flow's last frame counts in the last frame; exits of other flows are ignored."""
+    flow_ids = np.asarray(flow_ids, dtype=np.int64)
+    n = np.asarray(n_frames, dtype=np.int64)
+    starts = np.cumsum(n) - n
+    pos = pd.Index(flow_ids).get_indexer(truth["flow_id"].to_numpy(np.int64))
+    keep = pos >= 0
+    pos = pos[keep]
+    frame = np.clip(truth["frame"].to_numpy(np.int64)[keep], 0, np.maximum(n[pos] - 1, 0))
+    m = np.zeros(int(n.sum()))
+    np.add.at(m, starts[pos] + frame, truth["mass"].to_numpy(float)[keep])
+    for a, k in zip(starts, n):
+        # per flow, so that each flow's sums are exactly those of its own exits
+        m[a:a + k] = np.cumsum(m[a:a + k])
+    frames = np.arange(int(n.sum()), dtype=np.int64) - np.repeat(starts, n)
+    return np.repeat(flow_ids, n), frames, m
 
 
 def engine_events(mass: pd.DataFrame, segmentation: Segmentation | None = None) -> pd.DataFrame:

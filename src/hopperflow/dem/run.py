@@ -37,6 +37,7 @@ from ..io._atomic import atomic_path
 from ._lammps import lammps_version
 from .config import DEMConfig, default_dem_config
 from .hopper import VirtualHopper, _empty_snapshots
+from .labels import _cumulative_mass
 
 __all__ = ["run_dem", "DEMRun", "mass_series_from_truth"]
 
@@ -310,14 +311,6 @@ def mass_series_from_truth(truth: pd.DataFrame, flows: pd.DataFrame, *, fps: flo
     >>> mass_series_from_truth(truth, flows)["mass"].tolist()
     [0.0, 1.0, 1.0, 1.5]
     """
-    rows = []
-    for fid, nfr in zip(flows["flow_id"].to_numpy(), flows["n_frames"].to_numpy()):
-        t = truth[truth["flow_id"] == fid]
-        m = np.zeros(int(nfr))
-        np.add.at(m, t["frame"].to_numpy(dtype=np.int64), t["mass"].to_numpy(dtype=float))
-        rows.append(pd.DataFrame({"flow_id": np.int32(fid), "frame": np.arange(int(nfr), dtype=np.int32),
-                                  "t": np.arange(int(nfr)) / fps, "mass": np.cumsum(m)}))
-    if not rows:
-        return pd.DataFrame({"flow_id": pd.Series(dtype=np.int32), "frame": pd.Series(dtype=np.int32),
-                             "t": pd.Series(dtype=float), "mass": pd.Series(dtype=float)})
-    return pd.concat(rows, ignore_index=True)
+    fid, frame, m = _cumulative_mass(truth, flows["flow_id"].to_numpy(), flows["n_frames"].to_numpy())
+    return pd.DataFrame({"flow_id": fid.astype(np.int32), "frame": frame.astype(np.int32), "t": frame / fps,
+                         "mass": m})
