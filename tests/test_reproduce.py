@@ -84,3 +84,17 @@ def test_arches_compared_with_the_paper(run):
         assert f"<td class='key'>{r['measure']}</td>" in html
     if any(r["verdict"] != "agree" for r in rows):
         assert "do not reproduce the paper" in html
+    # the screen: every shipped setting with its verdicts, and the signs no setting in the bands reproduces
+    from hopperflow.dem.screen import load_dem_screen
+
+    screen = load_dem_screen()
+    rec = data["arches_screen"]
+    assert [r["setting"] for r in rec["settings"]] == screen["setting"].tolist()
+    for r, (_, want) in zip(rec["settings"], screen.iterrows()):
+        assert r["width"]["verdict"] == want["width_verdict"] and r["stops"] == want["stops"]
+    ok = screen[screen["bands_ok"]]
+    none = [m for m in ("width", "height", "angle_min", "angle_std", "size") if not (ok[f"{m}_verdict"] == "agree").any()]
+    assert [m for m, who in rec["signs_reproduced_by"].items() if not who] == none
+    assert "Arch screen: which virtual-hopper setting" in html
+    if none:
+        assert f"reproduces the paper&#x27;s sign of {', '.join(none)}" in html

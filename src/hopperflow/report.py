@@ -120,7 +120,8 @@ figcaption { font-size: 0.9em; color: #444; } .meta { font-family: monospace; fo
 
 
 def write_report(path, *, title: str, results: dict, figures: list[ReportFigure], params: dict,
-                 seed, settings: dict, notes: list[str] = (), arch_comparison: list[dict] | None = None) -> Path:
+                 seed, settings: dict, notes: list[str] = (), arch_comparison: list[dict] | None = None,
+                 arch_screen: dict | None = None) -> Path:
     """Write the one-page HTML report atomically.
 
     Parameters
@@ -144,6 +145,10 @@ def write_report(path, *, title: str, results: dict, figures: list[ReportFigure]
     arch_comparison : list of dict, optional
         Rows of :func:`hopperflow.arches.paper_comparison` (measure, paper, difference, ci_lo,
         ci_hi, verdict), shown as a table beside the arch figures.
+    arch_screen : dict, optional
+        The virtual hopper's arch screen as ``results.json`` holds it (``settings``: one dict per
+        setting with its verdict for each measure; ``signs_reproduced_by``), shown as a table of
+        settings against measures.
     """
     rows = []
     for key, rec in results.items():
@@ -183,6 +188,28 @@ def write_report(path, *, title: str, results: dict, figures: list[ReportFigure]
                      f"<tbody>{arows}</tbody></table><p class='note'>Green: the interval excludes zero on the "
                      "paper's side; orange: it does not (unresolved or the opposite sign). Widths and heights "
                      "in mm, angles in degrees, sizes (area covered by arch grains) in D^2.</p>")
+    if arch_screen:
+        measures = list(arch_screen["signs_reproduced_by"])
+        head = "".join(f"<th>{html.escape(m)}</th>" for m in measures)
+        srows = []
+        for r in arch_screen["settings"]:
+            cells = "".join(
+                f"<td class='{'agree' if r[m]['verdict'] == 'agree' else 'disagree'}' "
+                f"title='{_fmt(r[m]['ci'][0])} to {_fmt(r[m]['ci'][1])}'>{_fmt(r[m]['difference'])} "
+                f"({html.escape(r[m]['verdict'])})</td>" for m in measures)
+            bands = "ok" if r["bands_ok"] else "outside"
+            srows.append(f"<tr><td class='key'>{html.escape(r['setting'])}{' (shipped sample)' if r['shipped'] else ''}"
+                         f"</td><td class='note' style='text-align:left'>{html.escape(r['description'])}</td>"
+                         f"<td>{r['stops']}</td>{cells}<td class='{'agree' if r['bands_ok'] else 'disagree'}'>{bands}</td></tr>")
+        none = [m for m, who in arch_screen["signs_reproduced_by"].items() if not who]
+        verdict = (f"No setting within the calibration bands reproduces the paper's sign of {', '.join(none)}."
+                   if none else "Every sign is reproduced by at least one setting within the bands.")
+        arch_html += ("<h2>Arch screen: which virtual-hopper setting reproduces which sign</h2>"
+                      f"<table><thead><tr><th class='key'>setting</th><th class='key'>what changes</th><th>stops</th>{head}"
+                      f"<th>calibration bands</th></tr></thead><tbody>{''.join(srows)}</tbody></table>"
+                      f"<p class='note'>{html.escape(verdict)} Clog minus pause (hover: 95% interval), the "
+                      "laboratory's segmented stops of each setting; bands: mass per flow and flow rate within "
+                      "1.5x of the laboratory's, at least 20% of flows paused. The evidence: docs/dem.md.</p>")
     page = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
 <style>{_STYLE}</style></head><body>

@@ -336,6 +336,7 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     # 4: arches -----------------------------------------------------------------------------------
     t0 = time.perf_counter()
     arch_figs, arch_summary, arch_rows = _arches_stage(notes, progress, segmentation)
+    arch_screen = _arch_screen(notes) if arch_rows else None
     timings["arches"] = time.perf_counter() - t0
 
     # 5: figures and report -----------------------------------------------------------------------
@@ -371,6 +372,7 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     if arch_summary:
         settings.update(arch_summary)
     record = {**results, "prediction_check": checks, "backflow": backflow, "arches_vs_paper": arch_rows,
+              "arches_screen": arch_screen,
               "event_definition": {**segmentation.as_dict(), "name": segmentation.name},
               "_meta": {"seed": seed, "flows": flows, "quick": quick, "preset": PRESET,
                         "params": params.to_dict(), "timings_s": timings}}
@@ -378,7 +380,7 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     write_report(out / "report.html", title="hopperflow: reproduction of Hathcock et al.", results=results,
                  figures=figures, params={k: v for k, v in params.to_dict().items() if k != "psi"} | {
                      "psi": params.psi, "delta_tilde": params.delta_tilde}, seed=seed, settings=settings, notes=notes,
-                 arch_comparison=arch_rows)
+                 arch_comparison=arch_rows, arch_screen=arch_screen)
     timings["report"] = time.perf_counter() - t0
     return ReproduceResult(out=out, results=results, timings=timings)
 
@@ -389,6 +391,31 @@ def _paused_flow(events: pd.DataFrame) -> int:
     ids = n.index.to_numpy()
     one = np.flatnonzero(n.to_numpy() == 3)
     return int(one[0]) if one.size else 0 if ids.size else 0
+
+
+def _arch_screen(notes: list) -> dict | None:
+    """The shipped arch screen of the virtual hopper (:func:`hopperflow.dem.screen.load_dem_screen`):
+    each setting's verdicts, and the signs that no setting within the calibration bands reproduces."""
+    try:
+        from .dem.screen import SCREEN_MEASURES, load_dem_screen, signs_reproduced
+
+        screen = load_dem_screen()
+    except (FileNotFoundError, OSError, KeyError, ValueError) as exc:
+        notes.append(f"arch screen not shown: no readable screen in the package ({type(exc).__name__})")
+        return None
+    by = signs_reproduced(screen)
+    none = [m for m in SCREEN_MEASURES if not by[m]]
+    if none:
+        notes.append(f"arch screen ({len(screen)} settings, {int(screen['stops'].min())}-{int(screen['stops'].max())} "
+                     f"stops each): no setting within the calibration bands reproduces the paper's sign of "
+                     f"{', '.join(none)} (table 'Arch screen'; docs/dem.md)")
+    keep = ["setting", "description", "seeds", "flows", "stops", "pauses", "clogs", "mean_mass", "rate",
+            "pause_share", "bands_ok", "cpu_h_per_100_stops", "shipped"]
+    settings = [{**{k: r[k] for k in keep},
+                 **{m: {"difference": r[f"{m}_difference"], "ci": [r[f"{m}_ci_lo"], r[f"{m}_ci_hi"]],
+                        "verdict": r[f"{m}_verdict"]} for m in SCREEN_MEASURES}}
+                for r in screen.to_dict("records")]
+    return {"settings": settings, "signs_reproduced_by": by, "source": "docs/dem.md, docs/dem-screen/"}
 
 
 def _arches_stage(notes: list, progress: bool, segmentation=None):

@@ -5,7 +5,7 @@ Needs the optional extra ``hopperflow[dem]`` (LAMMPS from PyPI, with MPICH).  Se
 Public names: :class:`DEMConfig` (and its sections), :func:`load_dem_config`,
 :func:`default_dem_config`, :func:`run_dem`, :class:`DEMRun`, :class:`VirtualHopper`,
 :class:`FlowResult`, :func:`mass_series_from_truth`, :func:`load_dem_sample`, :func:`merge_dem_runs`,
-:func:`run_cost`, :class:`RunCost`, :class:`LammpsError`.
+:func:`run_cost`, :class:`RunCost`, :func:`load_dem_screen`, :class:`LammpsError`.
 """
 from __future__ import annotations
 
@@ -26,6 +26,7 @@ from .hopper import FlowResult, VirtualHopper
 from .merge import merge_dem_runs
 from .run import DEMRun, mass_series_from_truth, run_dem
 from .sample import load_dem_sample
+from .screen import load_dem_screen
 
 __all__ = [
     "DEMConfig",
@@ -43,6 +44,7 @@ __all__ = [
     "FlowResult",
     "mass_series_from_truth",
     "load_dem_sample",
+    "load_dem_screen",
     "merge_dem_runs",
     "run_cost",
     "RunCost",
