@@ -1,5 +1,6 @@
 """The shipped arch screen (data/dem/screen.json): its shipped row is the shipped sample's, every
 verdict follows from its interval, the bands from their numbers (no LAMMPS needed)."""
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -71,3 +72,9 @@ def test_signs_reproduced_on_a_made_up_screen():
     both = signs_reproduced(s, within_bands=False)
     assert both["width"] == ["a", "b"] and both["height"] == ["b"] and both["angle_std"] == ["b"]
 
+
+
+def test_every_setting_has_enough_stops(screen):
+    # the screen's standard: at least 150 of the laboratory's stops per setting
+    assert (screen["stops"] >= 150).all(), screen.loc[screen["stops"] < 150, ["setting", "stops"]].to_dict("records")
+    assert np.isfinite(screen["cpu_h_per_100_stops"]).all() and (screen["cpu_h_per_100_stops"] > 0).all()

@@ -19,7 +19,7 @@ SETTINGS = [
     ("broadband", [1502, 1602], "background: broadband 5-60 Hz, 0.15 g (RMS 0.106 g) in x and y at once, "
      "as from the recirculation hose, instead of the 0.2 g horizontal sine at 30 Hz", False),
     ("amplitude", [1605], "background: the horizontal 30 Hz sine at 0.1 g instead of 0.2 g", False),
-    ("vertical", [1606], "background: the 0.2 g 30 Hz sine vertical instead of horizontal", False),
+    ("vertical", [1606, 1607], "background: the 0.2 g 30 Hz sine vertical instead of horizontal", False),
     ("friction", [1503, 1603], "grain-grain, grain-floor and grain-wall friction 0.5 -> 0.8", False),
     ("plate_drag", [1604], "plate drag (the front and back plates' friction) 80 -> 50 1/s", False),
 ]
