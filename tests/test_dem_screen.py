@@ -73,7 +73,6 @@ def test_signs_reproduced_on_a_made_up_screen():
     assert both["width"] == ["a", "b"] and both["height"] == ["b"] and both["angle_std"] == ["b"]
 
 
-
 def test_every_setting_has_enough_stops(screen):
     # the screen's standard: at least 150 of the laboratory's stops per setting
     assert (screen["stops"] >= 150).all(), screen.loc[screen["stops"] < 150, ["setting", "stops"]].to_dict("records")

@@ -6,8 +6,9 @@ Each setting's row is docs/dem-screen/rows/NAME.row.json (``analyze.py RUN[+RUN]
 hopperflow.dem.screen.load_dem_screen reads the file, the report and results.json show it.
 """
 import json
-import os
 from pathlib import Path
+
+from hopperflow.io._atomic import atomic_path
 
 HERE = Path(__file__).resolve().parent
 DEST = HERE.parents[1] / "src" / "hopperflow" / "data" / "dem" / "screen.json"
@@ -41,9 +42,8 @@ def main():
     doc = {"what": "the virtual hopper's arch screen (docs/dem.md): clog minus pause for the paper's Fig. 4 "
                    "measures at each setting, the laboratory's segmented stops, 95% Welch intervals",
            "method": "docs/dem-screen/analyze.py", "settings": out}
-    tmp = DEST.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(doc, indent=1) + "\n")
-    os.replace(tmp, DEST)
+    with atomic_path(DEST) as tmp:
+        tmp.write_text(json.dumps(doc, indent=1) + "\n")
     print(f"wrote {DEST} ({len(out)} settings)")
 
 

@@ -397,25 +397,19 @@ def _arch_screen(notes: list) -> dict | None:
     """The shipped arch screen of the virtual hopper (:func:`hopperflow.dem.screen.load_dem_screen`):
     each setting's verdicts, and the signs that no setting within the calibration bands reproduces."""
     try:
-        from .dem.screen import SCREEN_MEASURES, load_dem_screen, signs_reproduced
+        from .dem.screen import load_dem_screen, screen_record
 
         screen = load_dem_screen()
     except (FileNotFoundError, OSError, KeyError, ValueError) as exc:
         notes.append(f"arch screen not shown: no readable screen in the package ({type(exc).__name__})")
         return None
-    by = signs_reproduced(screen)
-    none = [m for m in SCREEN_MEASURES if not by[m]]
+    rec = screen_record(screen)
+    none = [m for m, who in rec["signs_reproduced_by"].items() if not who]
     if none:
         notes.append(f"arch screen ({len(screen)} settings, {int(screen['stops'].min())}-{int(screen['stops'].max())} "
                      f"stops each): no setting within the calibration bands reproduces the paper's sign of "
                      f"{', '.join(none)} (table 'Arch screen'; docs/dem.md)")
-    keep = ["setting", "description", "seeds", "flows", "stops", "pauses", "clogs", "mean_mass", "rate",
-            "pause_share", "bands_ok", "cpu_h_per_100_stops", "shipped"]
-    settings = [{**{k: r[k] for k in keep},
-                 **{m: {"difference": r[f"{m}_difference"], "ci": [r[f"{m}_ci_lo"], r[f"{m}_ci_hi"]],
-                        "verdict": r[f"{m}_verdict"]} for m in SCREEN_MEASURES}}
-                for r in screen.to_dict("records")]
-    return {"settings": settings, "signs_reproduced_by": by, "source": "docs/dem.md, docs/dem-screen/"}
+    return rec
 
 
 def _arches_stage(notes: list, progress: bool, segmentation=None):

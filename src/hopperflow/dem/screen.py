@@ -17,12 +17,13 @@ from importlib import resources
 
 import pandas as pd
 
+from ..arches.compare import PAPER_SIGNS
 from .calibrate import TARGETS
 
-__all__ = ["load_dem_screen", "signs_reproduced", "SCREEN_MEASURES"]
+__all__ = ["load_dem_screen", "signs_reproduced", "screen_record", "SCREEN_MEASURES"]
 
-#: The measures of the comparison, in the order of :func:`hopperflow.arches.paper_comparison`.
-SCREEN_MEASURES = ("width", "height", "angle_min", "angle_std", "size")
+#: The measures of the comparison: those of :func:`hopperflow.arches.paper_comparison`, in its order.
+SCREEN_MEASURES = tuple(PAPER_SIGNS)
 
 
 def load_dem_screen() -> pd.DataFrame:
@@ -94,3 +95,34 @@ def signs_reproduced(screen: pd.DataFrame | None = None, *, within_bands: bool =
     if within_bands:
         s = s[s["bands_ok"]]
     return {m: s.loc[s[f"{m}_verdict"] == "agree", "setting"].tolist() for m in SCREEN_MEASURES}
+
+
+def screen_record(screen: pd.DataFrame | None = None) -> dict:
+    """The screen as ``results.json`` holds it (``arches_screen``).
+
+    Parameters
+    ----------
+    screen : pandas.DataFrame, optional
+        Rows as from :func:`load_dem_screen` (default: the shipped screen).
+
+    Returns
+    -------
+    dict
+        ``settings``: one dict per setting (its counts, bands and, for each measure,
+        ``{"difference", "ci": [lo, hi], "verdict"}``); ``signs_reproduced_by``: as
+        :func:`signs_reproduced`; ``source``: where the evidence is documented.
+
+    Examples
+    --------
+    >>> rec = screen_record()
+    >>> sorted(rec["settings"][0]["width"])
+    ['ci', 'difference', 'verdict']
+    """
+    s = load_dem_screen() if screen is None else screen
+    keep = ["setting", "description", "seeds", "flows", "stops", "pauses", "clogs", "mean_mass", "rate",
+            "pause_share", "bands_ok", "cpu_h_per_100_stops", "shipped"]
+    settings = [{**{k: r[k] for k in keep},
+                 **{m: {"difference": r[f"{m}_difference"], "ci": [r[f"{m}_ci_lo"], r[f"{m}_ci_hi"]],
+                        "verdict": r[f"{m}_verdict"]} for m in SCREEN_MEASURES}}
+                for r in s.to_dict("records")]
+    return {"settings": settings, "signs_reproduced_by": signs_reproduced(s), "source": "docs/dem.md, docs/dem-screen/"}
