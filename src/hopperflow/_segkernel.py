@@ -25,7 +25,9 @@ G_CENS = 13
 G_TENT = 14  # 1 while a restart is tentative (W >= w_zero again, but less than m_min passed)
 G_R = 15  # first frame of the tentative restart
 G_MR = 16  # mass at frame G_R
-N_G = 17
+G_C = 17  # frame of the last passage: the last frame at which M rose above G_MC + q_tol
+G_MC = 18  # mass at frame G_C
+N_G = 19
 
 
 @njit(cache=True)
@@ -39,7 +41,7 @@ def _emit(g, a, length, mass, o_start, o_len, o_mass):
 
 
 @njit(cache=True)
-def seg_push(g, m, fps, w_zero, l_min, l_end, m_min, o_start, o_len, o_mass):
+def seg_push(g, m, fps, w_zero, l_min, l_end, m_min, q_tol, o_start, o_len, o_mass):
     """Feed the mass ``m`` (m_L) of the next frame; returns True once the flow is over.
 
     Frame k is a zero-flow frame when W_k < w_zero, W_k being the slope of the least-squares
@@ -47,12 +49,23 @@ def seg_push(g, m, fps, w_zero, l_min, l_end, m_min, o_start, o_len, o_mass):
     line: (2 (M[k+2] - M[k-2]) + M[k+1] - M[k-1]) fps / 10).  Frames 0 and 1 flow by definition.
     A zero-flow run is ended by a restart only once the restart has passed m_min (m_L); a
     restart that falls back to zero flow before that is part of the run.
+
+    The flow is over (the clog) at frame j inside a zero-flow run once no mass has passed for
+    l_end frames: M has not risen above its value at the last passage c by more than q_tol
+    (m_L) in frames c+1..j, j - c >= l_end.  The clock runs on M itself, not on W, because that
+    is how a recording ends ("no grains fall through the outlet for five seconds"): W falls
+    below w_zero only a few frames after the last grain, so a clock on W would find a recording
+    stopped by the rule a few frames short of it.
     """
     j = int(g[G_J])
     g[G_RING + j % 5] = m
     g[G_J] = j + 1
     if j == 0:
         g[G_MFS] = m  # the first flow segment starts at frame 0
+        g[G_MC] = m
+    elif m > g[G_MC] + q_tol:
+        g[G_C] = j
+        g[G_MC] = m
     if j < 4:
         return False
     k = j - 2
@@ -66,7 +79,7 @@ def seg_push(g, m, fps, w_zero, l_min, l_end, m_min, o_start, o_len, o_mass):
             g[G_MA] = mk
         g[G_TENT] = 0.0  # a tentative restart that fell back is part of the run
         a = int(g[G_A])
-        if k - a + 1 >= l_end:
+        if j - int(g[G_C]) >= l_end:
             fs = int(g[G_FS])
             _emit(g, fs, a - fs, g[G_MA] - g[G_MFS], o_start, o_len, o_mass)
             g[G_OVER] = 1.0
@@ -76,7 +89,8 @@ def seg_push(g, m, fps, w_zero, l_min, l_end, m_min, o_start, o_len, o_mass):
             g[G_TENT] = 1.0
             g[G_R] = k
             g[G_MR] = mk
-        if mk - g[G_MR] >= m_min:
+        # relative 1e-6: k grains whose float sum falls a rounding short of k m_L still pass k m_L
+        if mk - g[G_MR] >= m_min * (1.0 - 1e-6):
             # the restart is confirmed: it began at frame r
             a = int(g[G_A])
             r = int(g[G_R])
@@ -114,7 +128,7 @@ def seg_finish(g, l_min, o_start, o_len, o_mass):
 
 
 @njit(cache=True)
-def segment_many(mass, offsets, fps, w_zero, l_min, l_end, m_min, cap, o_nseg, o_start, o_len, o_mass,
+def segment_many(mass, offsets, fps, w_zero, l_min, l_end, m_min, q_tol, cap, o_nseg, o_start, o_len, o_mass,
                  o_cens, o_used):
     """Segment many concatenated mass series (flow i is mass[offsets[i]:offsets[i+1]])."""
     n = offsets.shape[0] - 1
@@ -128,7 +142,7 @@ def segment_many(mass, offsets, fps, w_zero, l_min, l_end, m_min, cap, o_nseg, o
         ln_i = o_len[i]
         ms_i = o_mass[i]
         for jj in range(lo, hi):
-            if seg_push(g, mass[jj], fps, w_zero, l_min, l_end, m_min, st_i, ln_i, ms_i):
+            if seg_push(g, mass[jj], fps, w_zero, l_min, l_end, m_min, q_tol, st_i, ln_i, ms_i):
                 used = jj - lo + 1
                 break
         seg_finish(g, l_min, st_i, ln_i, ms_i)

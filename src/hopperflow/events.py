@@ -483,7 +483,18 @@ _SEG_CHUNK = 65536
 _SEG_ROWS = 32
 
 
-def _segment_arrays(mass, offs, seg, cap):
+def over_frames(series, definition: Segmentation, *, offsets) -> np.ndarray:
+    """The frame (from each series' start) at which :func:`segment` finds each flow over, -1 for
+    a censored flow (private helper of the pipeline's recording cutter and its warnings)."""
+    mass = np.ascontiguousarray(series, dtype=float)
+    offs = np.asarray(offsets, np.int64)
+    n = offs.size - 1
+    used = np.zeros(n, np.int64)
+    _segment_arrays(mass, offs, definition.settings(), 1, used_out=used)
+    return used
+
+
+def _segment_arrays(mass, offs, seg, cap, *, used_out=None):
     from . import _segkernel as K
 
     n = offs.size - 1
@@ -492,8 +503,12 @@ def _segment_arrays(mass, offs, seg, cap):
     o_len = np.zeros((n, cap), np.int64)
     o_mass = np.zeros((n, cap))
     o_cens = np.zeros(n, bool)
-    o_used = np.zeros(n, np.int64)
+    o_used = np.zeros(n, np.int64) if used_out is None else used_out
     fn = K.segment_many_parallel if n > 64 else K.segment_many
     fn(mass, offs.astype(np.int64), seg["fps"], seg["w_zero"], seg["l_min"], seg["l_end"],
-       seg["min_flow_mass"], cap, o_nseg, o_start, o_len, o_mass, o_cens, o_used)
+       seg["min_flow_mass"], seg["quiet_mass"], cap, o_nseg, o_start, o_len, o_mass, o_cens, o_used)
+    if used_out is not None:
+        # o_used counts frames up to and including the one at which the flow is over
+        used_out[o_cens] = 0
+        used_out -= 1
     return o_nseg, o_start, o_len, o_mass, o_cens

@@ -24,7 +24,7 @@ from .errors import ParameterError
 
 __all__ = ["Segmentation", "Thresholds", "event_definition_from_dict", "check_same_definition",
            "METADATA_KEY", "DEFAULT_FPS", "DEFAULT_W_ZERO", "DEFAULT_MIN_PAUSE", "DEFAULT_END_QUIET",
-           "DEFAULT_MIN_FLOW_MASS"]
+           "DEFAULT_MIN_FLOW_MASS", "DEFAULT_QUIET_MASS"]
 
 #: Key of the event definition in Parquet key-value metadata, HDF5 attributes and JSON files.
 METADATA_KEY = "hopperflow.event_definition"
@@ -46,6 +46,12 @@ DEFAULT_END_QUIET: float = 5.0
 #: that pass a fraction of a grain; they are not flow.  3 m_L (three large grains) lies in the
 #: gap between the masses of such spurts (0.1 - 1 m_L) and of real flow segments (10 - 100 m_L).
 DEFAULT_MIN_FLOW_MASS: float = 3.0
+#: Default mass that counts as a grain passing for the end rule, m_L: the quiet time ``end_quiet``
+#: runs from the last frame at which M rose by more than this.  A quarter of a large grain (half
+#: a small one, 0.49 m_L): a grain that crosses the boundary passes it within a frame or two of
+#: leaving, while the jitter of tracked grains resting on the boundary (the arch) moves M by
+#: hundredths of m_L and must not restart the clock.
+DEFAULT_QUIET_MASS: float = 0.25
 
 
 def _frames(seconds: float, fps: float) -> int:
@@ -58,9 +64,13 @@ class Segmentation:
 
     The rules (implemented once, in :func:`hopperflow.segment` and the simulator's compiled
     segmenter): W is the slope of a parabola through five frames of M; a frame with W < ``w_zero``
-    is a zero-flow frame; a zero-flow run of ``end_quiet`` s is the permanent clog; a run ends
-    when W >= ``w_zero`` again and at least ``min_flow_mass`` passes before W falls back; a run
-    shorter than ``min_pause`` belongs to the surrounding flow.
+    is a zero-flow frame; a run ends when W >= ``w_zero`` again and at least ``min_flow_mass``
+    passes before W falls back; a run shorter than ``min_pause`` belongs to the surrounding flow.
+    The flow is over (the permanent clog, which starts where its zero-flow run starts) when, in
+    a zero-flow run, no grain has passed for ``end_quiet`` s: M has not risen by more than
+    ``quiet_mass`` above its value at the last passage.  That is the experiment's own rule ("no
+    grains fall through the outlet for five consecutive seconds"), so a recording stopped by it,
+    ``end_quiet`` after its last grain, ends in a clog; one that stops earlier is censored.
 
     Parameters
     ----------
@@ -73,7 +83,10 @@ class Segmentation:
     min_flow_mass : float
         Mass a restart must pass to end a zero-flow run, m_L (>= 0).
     end_quiet : float
-        Quiet time that ends a flow (the permanent clog), s (> ``min_pause`` by at least a frame).
+        Quiet time that ends a flow (the permanent clog), s (> ``min_pause`` by at least a frame),
+        counted on M from the last frame at which a grain passed.
+    quiet_mass : float
+        Rise of M that counts as a grain passing for ``end_quiet``, m_L (>= 0).
 
     Examples
     --------
@@ -83,7 +96,7 @@ class Segmentation:
     >>> Segmentation.from_dict(seg.as_dict()) == seg
     True
     >>> print(Segmentation().name)
-    segmented (fps 130, w_zero 4 m_L/s, min_pause 0.1 s, min_flow_mass 3 m_L, end_quiet 5 s)
+    segmented (fps 130, w_zero 4 m_L/s, min_pause 0.1 s, min_flow_mass 3 m_L, end_quiet 5 s, quiet_mass 0.25 m_L)
     """
 
     fps: float = DEFAULT_FPS
@@ -91,6 +104,7 @@ class Segmentation:
     min_pause: float = DEFAULT_MIN_PAUSE
     min_flow_mass: float = DEFAULT_MIN_FLOW_MASS
     end_quiet: float = DEFAULT_END_QUIET
+    quiet_mass: float = DEFAULT_QUIET_MASS
 
     #: The value of ``kind`` in :meth:`as_dict`.
     kind = "segmented"
@@ -101,6 +115,7 @@ class Segmentation:
         object.__setattr__(self, "min_pause", real("min_pause", self.min_pause, nonnegative=True))
         object.__setattr__(self, "min_flow_mass", real("min_flow_mass", self.min_flow_mass, nonnegative=True))
         object.__setattr__(self, "end_quiet", real("end_quiet", self.end_quiet, positive=True))
+        object.__setattr__(self, "quiet_mass", real("quiet_mass", self.quiet_mass, nonnegative=True))
         if self.frames_end_quiet <= self.frames_min_pause:
             raise ParameterError(
                 f"parameter 'end_quiet' ({self.end_quiet:g} s) must be longer than 'min_pause' "
@@ -121,7 +136,8 @@ class Segmentation:
     def name(self) -> str:
         """One line that names the definition, with units."""
         return (f"segmented (fps {self.fps:g}, w_zero {self.w_zero:g} m_L/s, min_pause {self.min_pause:g} s, "
-                f"min_flow_mass {self.min_flow_mass:g} m_L, end_quiet {self.end_quiet:g} s)")
+                f"min_flow_mass {self.min_flow_mass:g} m_L, end_quiet {self.end_quiet:g} s, "
+                f"quiet_mass {self.quiet_mass:g} m_L)")
 
     def as_dict(self) -> dict:
         """A plain dict (``kind`` plus every field) for JSON, TOML and file metadata."""
@@ -140,7 +156,7 @@ class Segmentation:
         """The values the compiled segmenter takes (private use)."""
         return {"fps": self.fps, "w_zero": self.w_zero, "min_pause": self.min_pause,
                 "end_quiet": self.end_quiet, "l_min": self.frames_min_pause, "l_end": self.frames_end_quiet,
-                "min_flow_mass": self.min_flow_mass}
+                "min_flow_mass": self.min_flow_mass, "quiet_mass": self.quiet_mass}
 
 
 @dataclass(frozen=True)

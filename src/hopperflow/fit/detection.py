@@ -19,8 +19,8 @@ small to count, u = (1 - p) h):
   (s_bar: mean duration of a small restart);
 * the window shortens a run by 2 b (b: shift of one boundary, :func:`window_shift`); a run with
   L < l_H = (frames_min_pause - 1/2)/fps + 2 b is *hidden* (the flow goes on), one with
-  L >= l_E = (frames_end_quiet - 1/2)/fps + 2 b is seen as the clog, the rest are pauses of
-  duration L - 2 b;
+  L >= l_E = (frames_end_quiet - 1/2)/fps is seen as the clog (the end rule's clock runs on M,
+  not on W, so the window does not shorten it), the rest are pauses of duration L - 2 b;
 * an observed flow is a counted flow followed by a geometric number J of (hidden run, counted
   flow) pairs, P(J = j) = pi_H^j (1 - pi_H); it ends in a clog with probability
   pi_C / (1 - pi_H), independently of its length.
@@ -164,7 +164,7 @@ class _Process:
         self.shift_k = (k - 1) * self.sbar
         self.p_chain = p / (1.0 - u)  # run ending in the true clog
         self.l_h = (seg.frames_min_pause - 0.5) / fps + 2 * self.b
-        self.l_e = (seg.frames_end_quiet - 0.5) / fps + 2 * self.b
+        self.l_e = (seg.frames_end_quiet - 0.5) / fps  # the end rule's clock runs on M: no window shift
         self.half = 0.5 / fps
         G_h = self._G(self.k, self.l_h)
         G_e = self._G(self.k, self.l_e)

@@ -8,7 +8,7 @@ from numba import njit, prange
 
 from ._rng import (rng_exponential, rng_normal, rng_seed)
 from .._segkernel import (N_G, seg_finish, seg_push)
-from ._steps import (P_A, P_B, P_CF, P_EPS, P_INVX0, P_PSI, P_R0U, P_R10, P_R1U, P_X0, S_FPS, S_KMAX, S_LEND, S_LMIN, S_M, S_MMIN, S_NSUB, S_TABHI, S_TABLO, S_WZERO, _clog_shortcut, _em_x, _rate, _start_state, _switch, _write_diag)
+from ._steps import (P_A, P_B, P_CF, P_EPS, P_INVX0, P_PSI, P_R0U, P_R10, P_R1U, P_X0, S_FPS, S_KMAX, S_LEND, S_LMIN, S_M, S_MMIN, S_NSUB, S_QTOL, S_TABHI, S_TABLO, S_WZERO, _clog_shortcut, _em_x, _rate, _start_state, _switch, _write_diag)
 
 # --------------------------------------------------------------------------------------------
 # Euler-Maruyama on interleaved lanes
@@ -23,7 +23,7 @@ EM_BLOCK = 256
 
 
 @njit(cache=True, inline="always")
-def _em_lane_begin(i, row, gid0, key0, key1, rs, gs, start, x0, r0u, r1u, r10, fps, w_zero, l_min, l_end, m_min,
+def _em_lane_begin(i, row, gid0, key0, key1, rs, gs, start, x0, r0u, r1u, r10, fps, w_zero, l_min, l_end, m_min, q_tol,
                    o_start, o_len, o_mass, diag, lx, ly, lclk, lrc):
     so = 4 * i
     rng_seed(rs, so, key0, key1, gid0 + row)
@@ -35,7 +35,7 @@ def _em_lane_begin(i, row, gid0, key0, key1, rs, gs, start, x0, r0u, r1u, r10, f
     ly[i] = y
     lclk[i] = rng_exponential(rs, so)
     lrc[i] = _rate(x, y, r0u, r1u, r10)
-    seg_push(g, 0.0, fps, w_zero, l_min, l_end, m_min, o_start[row], o_len[row], o_mass[row])
+    seg_push(g, 0.0, fps, w_zero, l_min, l_end, m_min, q_tol, o_start[row], o_len[row], o_mass[row])
 
 
 @njit(cache=True, error_model="numpy")
@@ -64,6 +64,7 @@ def run_em_lanes(lo, hi, lanes, gid0, key0, key1, P, S, table, start, o_start, o
     l_min = int(S[S_LMIN])
     l_end = int(S[S_LEND])
     m_min = S[S_MMIN]
+    q_tol = S[S_QTOL]
     k_max = int(S[S_KMAX])
     lx = np.zeros(lanes)
     ly = np.zeros(lanes, np.int64)
@@ -82,7 +83,7 @@ def run_em_lanes(lo, hi, lanes, gid0, key0, key1, P, S, table, start, o_start, o
     for i in range(lanes):
         if nxt < hi and k_max > 0:
             _em_lane_begin(i, nxt, gid0, key0, key1, rs, gs, start, x0, r0u, r1u, r10, fps, w_zero, l_min, l_end,
-                           m_min, o_start, o_len, o_mass, diag, lx, ly, lclk, lrc)
+                           m_min, q_tol, o_start, o_len, o_mass, diag, lx, ly, lclk, lrc)
             lrow[i] = nxt
             nxt += 1
             live += 1
@@ -122,7 +123,7 @@ def run_em_lanes(lo, hi, lanes, gid0, key0, key1, P, S, table, start, o_start, o
             g = gs[i]
             frame = lframe[i] + 1
             lframe[i] = frame
-            over = seg_push(g, lm[i], fps, w_zero, l_min, l_end, m_min, o_start[row], o_len[row], o_mass[row])
+            over = seg_push(g, lm[i], fps, w_zero, l_min, l_end, m_min, q_tol, o_start[row], o_len[row], o_mass[row])
             if labs[i] and not over:
                 lnaft[i] += 1
                 f_over = _clog_shortcut(g, lnaft[i], l_end, o_start[row], o_len[row], o_mass[row])
@@ -144,14 +145,14 @@ def run_em_lanes(lo, hi, lanes, gid0, key0, key1, P, S, table, start, o_start, o
                 lnaft[i] = 0
                 labs[i] = False
                 _em_lane_begin(i, nxt, gid0, key0, key1, rs, gs, start, x0, r0u, r1u, r10, fps, w_zero, l_min, l_end,
-                               m_min, o_start, o_len, o_mass, diag, lx, ly, lclk, lrc)
+                               m_min, q_tol, o_start, o_len, o_mass, diag, lx, ly, lclk, lrc)
                 lrow[i] = nxt
                 nxt += 1
                 live += 1
     # k_max = 0: every flow is censored at its start
     for row in range(nxt, hi):
         _em_lane_begin(0, row, gid0, key0, key1, rs, gs, start, x0, r0u, r1u, r10, fps, w_zero, l_min, l_end,
-                       m_min, o_start, o_len, o_mass, diag, lx, ly, lclk, lrc)
+                       m_min, q_tol, o_start, o_len, o_mass, diag, lx, ly, lclk, lrc)
         seg_finish(gs[0], l_min, o_start[row], o_len[row], o_mass[row])
         _write_diag(gs[0], diag[row], 0, 0, False)
 

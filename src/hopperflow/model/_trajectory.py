@@ -9,7 +9,7 @@ from numba import njit, prange
 
 from ._rng import (rng_exponential, rng_normal, rng_seed, rng_uniform)
 from .._segkernel import (G_CENS, G_OVER, N_G, _emit, seg_finish, seg_push)
-from ._steps import (EV_THRESHOLDS, FAR_TAYLOR, KAPPA, PAUSE_BROWNIAN, P_A, P_B, P_CF, P_E, P_EPS, P_INVX0, P_PSI, P_R0U, P_R10, P_R1U, P_TWOB, P_X0, SCHEME_EM, S_EVMODE, S_FAR, S_FPS, S_KMAX, S_LEND, S_LMIN, S_M, S_MMIN, S_NSUB, S_PAUSE, S_SCHEME, S_STORE, S_TABHI, S_TABLO, S_TEND, S_TMINP, S_WZERO, S_XB, S_XRESTART, S_XSTOP, _bridge_passage, _cir_step, _clog_shortcut, _em_x, _h, _heun_additive, _heun_z, _rate, _start_state, _switch, _taylor_z, _write_diag)
+from ._steps import (EV_THRESHOLDS, FAR_TAYLOR, KAPPA, PAUSE_BROWNIAN, P_A, P_B, P_CF, P_E, P_EPS, P_INVX0, P_PSI, P_R0U, P_R10, P_R1U, P_TWOB, P_X0, SCHEME_EM, S_EVMODE, S_FAR, S_FPS, S_KMAX, S_LEND, S_LMIN, S_M, S_MMIN, S_NSUB, S_PAUSE, S_QTOL, S_SCHEME, S_STORE, S_TABHI, S_TABLO, S_TEND, S_TMINP, S_WZERO, S_XB, S_XRESTART, S_XSTOP, _bridge_passage, _cir_step, _clog_shortcut, _em_x, _h, _heun_additive, _heun_z, _rate, _start_state, _switch, _taylor_z, _write_diag)
 
 @njit(cache=True, error_model="numpy")
 def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_mass, f_x, f_y, diag):
@@ -60,6 +60,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
     l_min = int(S[S_LMIN])
     l_end = int(S[S_LEND])
     m_min = S[S_MMIN]
+    q_tol = S[S_QTOL]
     k_max = int(S[S_KMAX])
     em = int(S[S_SCHEME]) == SCHEME_EM
     # the exact Brownian pause step needs a weak drift below 0: not with the backstop's
@@ -101,7 +102,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
         f_y[0] = y
     over = False
     if not thr:
-        over = seg_push(g, mass, fps, w_zero, l_min, l_end, m_min, o_start, o_len, o_mass)
+        over = seg_push(g, mass, fps, w_zero, l_min, l_end, m_min, q_tol, o_start, o_len, o_mass)
     while not over:
         if frame >= k_max and not absorbed:
             break
@@ -269,7 +270,7 @@ def _trajectory(gid, key0, key1, P, S, table, start, o_start, o_len, o_mass, f_m
             f_y[frame] = y
         if thr:
             continue
-        over = seg_push(g, mass, fps, w_zero, l_min, l_end, m_min, o_start, o_len, o_mass)
+        over = seg_push(g, mass, fps, w_zero, l_min, l_end, m_min, q_tol, o_start, o_len, o_mass)
         if absorbed and not store and not over:
             n_after += 1
             f_over = _clog_shortcut(g, n_after, l_end, o_start, o_len, o_mass)

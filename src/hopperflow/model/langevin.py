@@ -225,6 +225,7 @@ def _settings_vector(params, *, fps, dt, pause_substeps, t_max, scheme, seg, sto
     S[K.S_LMIN] = seg["l_min"]
     S[K.S_LEND] = seg["l_end"]
     S[K.S_MMIN] = seg["min_flow_mass"]
+    S[K.S_QTOL] = seg["quiet_mass"]
     S[K.S_KMAX] = int(round(t_max * fps))
     S[K.S_SCHEME] = K.SCHEME_EM if scheme == "em" else K.SCHEME_CIR
     S[K.S_CAP] = cap

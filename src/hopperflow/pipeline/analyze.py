@@ -269,13 +269,10 @@ def split_recordings(mass: pd.DataFrame, fps: float | None = None, *, starts: di
                 bounds = ks + [e - s]
                 offs = np.r_[0, np.cumsum(np.diff(bounds))].astype(np.int64)
                 parts = np.concatenate([m[bounds[i]:bounds[i + 1]] - m[bounds[i]] for i in range(len(ks))])
-                ev = _events.segment(parts, definition, offsets=offs, source=source)
+                done = _events.over_frames(parts, definition, offsets=offs)
                 extra = []
-                for i, g in ev.groupby("flow_id", sort=True):
-                    if g["censored"].iloc[-1]:
-                        continue
-                    last = g[g["kind"] == "flow"].iloc[-1]
-                    over = bounds[i] + int(round((last["start"] + last["duration"]) * fps)) + l_end
+                for i in np.flatnonzero(done >= 0):
+                    over = bounds[i] + int(done[i])
                     if over < bounds[i + 1] - 2:
                         k = first_motion(m[:bounds[i + 1]], fps, w_zero=w_zero, tol=tol, search_from=over - 1)
                         if k is not None and k > bounds[i]:
@@ -532,28 +529,28 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
         raise _no_flow_error(source, reasons)
     ev = mass_to_events(mass, segmentation=definition, outlet_width=round(meta.outlet_width_dl, 4), source=source)
     if not split:
-        _warn_motion_after_clog(mass, ev, meta.fps, w_zero=w_zero, end_quiet=end_quiet, tol=start_tol,
+        _warn_motion_after_clog(mass, ev, definition, tol=start_tol,
                                 report=report, source=source)
     settings = {**definition.settings(), "start_tol": start_tol, "outlet_width_dl": meta.outlet_width_dl,
                 "event_definition": definition.as_dict()}
     return Analysis(events=ev, mass=mass if keep_mass else None, report=report, meta=meta, settings=settings)
 
 
-def _warn_motion_after_clog(mass, ev, fps, *, w_zero, end_quiet, tol, report, source):
+def _warn_motion_after_clog(mass, ev, definition, *, tol, report, source):
     """Warn about flows whose series moves again after the flow is over (an uncut recording)."""
-    l_end = int(np.ceil(end_quiet * fps - 1e-9))
-    cens = ev.groupby("flow_id")["censored"].any()
-    ends = (_events.flow_ends(ev, kind="flow") * fps).round().astype(np.int64) + l_end
+    fps, w_zero, end_quiet = definition.fps, definition.w_zero, definition.end_quiet
     fid = mass["flow_id"].to_numpy()
     brk = np.flatnonzero(fid[1:] != fid[:-1]) + 1
-    m = mass["mass"].to_numpy()
-    for s, e in zip(np.r_[0, brk], np.r_[brk, len(fid)]):
+    m = mass["mass"].to_numpy(float)
+    starts = np.r_[0, brk]
+    done = _events.over_frames(m, definition, offsets=np.r_[starts, len(fid)])
+    for s, e, d in zip(starts, np.r_[brk, len(fid)], done):
         f = _py(fid[s])
-        if f not in ends.index or cens.get(f, False):
+        if d < 0:
             continue
-        over = s + int(ends[f])
+        over = s + int(d)
         if over < e - 2:
-            k = first_motion(m[s:e], fps, w_zero=w_zero, tol=tol, search_from=int(ends[f]) - 1)
+            k = first_motion(m[s:e], fps, w_zero=w_zero, tol=tol, search_from=int(d) - 1)
             if k is not None:
                 frame = int(mass["frame"].iloc[s + k])
                 report.note(f"{source}: flow {f}: grains flow again from frame {frame}, after the flow was over "
