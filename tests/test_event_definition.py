@@ -56,7 +56,7 @@ def test_segment_and_simulate_record_the_definition_in_parquet(tmp_path):
 
 
 def test_every_command_names_the_segmentation_options_alike():
-    names = {"--fps", "--w-zero", "--min-pause", "--min-flow-mass", "--end-quiet"}
+    names = {"--fps", "--w-zero", "--min-pause", "--min-flow-mass", "--end-quiet", "--quiet-mass"}
     for cmd in ("simulate", "analyze", "stats", "predict", "calibrate", "reproduce"):
         opts = {o for p in cli.commands[cmd].params for o in getattr(p, "opts", [])}
         assert names <= opts, (cmd, names - opts)

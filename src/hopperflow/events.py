@@ -383,8 +383,10 @@ def segment(series, segmentation: Segmentation | None = None, *, fps: float | No
     1. flow rate W_k at frame k: slope at k of the least-squares parabola through the masses of
        frames k-2..k+2 (:func:`flow_rate`); frames 0 and 1 (the start of the flow) flow;
     2. frame k is a *zero-flow* frame when W_k < ``w_zero``;
-    3. a run of consecutive zero-flow frames lasting at least ``end_quiet`` s ends the flow: it is
-       the permanent clog, which starts at the run's first frame and has no row;
+    3. a zero-flow run in which no grain has passed for ``end_quiet`` s ends the flow: M has not
+       risen by more than ``quiet_mass`` above its value at the last passage for ``end_quiet`` s
+       (the experiment's rule, counted on M, not on W); it is the permanent clog, which starts at
+       the run's first frame and has no row;
     4. a zero-flow run ends when W >= ``w_zero`` again at a frame r *and* at least
        ``min_flow_mass`` has passed since r before W falls below ``w_zero`` again (a spurt that
        passes less is part of the run); the restart is at frame r;

@@ -1,6 +1,6 @@
 """The event-definition options, the same names on every command (private).
 
-``--fps --w-zero --min-pause --min-flow-mass --end-quiet`` build a
+``--fps --w-zero --min-pause --min-flow-mass --end-quiet --quiet-mass`` build a
 :class:`hopperflow.Segmentation` (the laboratory's definition, the default everywhere); commands
 that also offer the first-passage theory's idealised events add ``--events thresholds`` with
 ``--x-stop --x-restart`` (then ``--min-pause`` and ``--end-quiet`` are the thresholds' duration
@@ -14,7 +14,7 @@ import click
 
 from ..errors import ParameterError
 from ..segmentation import (DEFAULT_END_QUIET, DEFAULT_FPS, DEFAULT_MIN_FLOW_MASS, DEFAULT_MIN_PAUSE,
-                            DEFAULT_W_ZERO, Segmentation, Thresholds)
+                            DEFAULT_QUIET_MASS, DEFAULT_W_ZERO, Segmentation, Thresholds)
 
 __all__ = ["segmentation_options", "event_options", "EVENT_CHOICES"]
 
@@ -33,16 +33,18 @@ def _segmentation_opts(func, *, thresholds: bool):
         click.option("--min-flow-mass", type=float, default=None,
                      help=f"Mass a restart must pass to end a zero-flow interval, m_L (default {DEFAULT_MIN_FLOW_MASS:g})."),
         click.option("--end-quiet", type=float, default=None,
-                     help=f"A flow is over after this long without flow, s (default {DEFAULT_END_QUIET:g}{quiet_tail})."),
+                     help=f"A flow is over once no grain passes for this long, s (default {DEFAULT_END_QUIET:g}{quiet_tail})."),
+        click.option("--quiet-mass", type=float, default=None,
+                     help=f"Rise of M that counts as a grain passing for --end-quiet, m_L (default {DEFAULT_QUIET_MASS:g})."),
     ]
     for opt in reversed(opts):
         func = opt(func)
     return func
 
 
-def _segmentation(fps, w_zero, min_pause, min_flow_mass, end_quiet) -> Segmentation:
+def _segmentation(fps, w_zero, min_pause, min_flow_mass, end_quiet, quiet_mass=None) -> Segmentation:
     given = {k: v for k, v in dict(fps=fps, w_zero=w_zero, min_pause=min_pause, min_flow_mass=min_flow_mass,
-                                   end_quiet=end_quiet).items() if v is not None}
+                                   end_quiet=end_quiet, quiet_mass=quiet_mass).items() if v is not None}
     return Segmentation(**given)
 
 
@@ -51,9 +53,10 @@ def segmentation_options(func):
     ``segmentation_given`` (True when any option was given on the command line)."""
 
     @functools.wraps(func)
-    def wrapper(*args, fps=None, w_zero=None, min_pause=None, min_flow_mass=None, end_quiet=None, **kwargs):
-        given = any(v is not None for v in (fps, w_zero, min_pause, min_flow_mass, end_quiet))
-        return func(*args, segmentation=_segmentation(fps, w_zero, min_pause, min_flow_mass, end_quiet),
+    def wrapper(*args, fps=None, w_zero=None, min_pause=None, min_flow_mass=None, end_quiet=None, quiet_mass=None,
+                **kwargs):
+        given = any(v is not None for v in (fps, w_zero, min_pause, min_flow_mass, end_quiet, quiet_mass))
+        return func(*args, segmentation=_segmentation(fps, w_zero, min_pause, min_flow_mass, end_quiet, quiet_mass),
                     segmentation_given=given, **kwargs)
 
     return _segmentation_opts(wrapper, thresholds=False)
@@ -66,12 +69,12 @@ def event_options(func):
 
     @functools.wraps(func)
     def wrapper(*args, events="segments", fps=None, w_zero=None, min_pause=None, min_flow_mass=None,
-                end_quiet=None, x_stop=None, x_restart=None, **kwargs):
+                end_quiet=None, quiet_mass=None, x_stop=None, x_restart=None, **kwargs):
         given = events != "segments" or any(
-            v is not None for v in (fps, w_zero, min_pause, min_flow_mass, end_quiet, x_stop, x_restart))
+            v is not None for v in (fps, w_zero, min_pause, min_flow_mass, end_quiet, quiet_mass, x_stop, x_restart))
         if events == "thresholds":
-            bad = [n for n, v in (("--fps", fps), ("--w-zero", w_zero), ("--min-flow-mass", min_flow_mass))
-                   if v is not None]
+            bad = [n for n, v in (("--fps", fps), ("--w-zero", w_zero), ("--min-flow-mass", min_flow_mass),
+                                  ("--quiet-mass", quiet_mass)) if v is not None]
             if bad:
                 raise ParameterError(f"option(s) {', '.join(bad)} apply only to --events segments")
             kw = {k: v for k, v in dict(min_pause=min_pause, end_quiet=end_quiet).items() if v is not None}
@@ -79,7 +82,7 @@ def event_options(func):
         else:
             if x_stop is not None or x_restart is not None:
                 raise ParameterError("options --x-stop and --x-restart apply only with --events thresholds")
-            definition = _segmentation(fps, w_zero, min_pause, min_flow_mass, end_quiet)
+            definition = _segmentation(fps, w_zero, min_pause, min_flow_mass, end_quiet, quiet_mass)
         return func(*args, definition=definition, definition_given=given, **kwargs)
 
     wrapper = click.option("--x-restart", type=float, default=None,

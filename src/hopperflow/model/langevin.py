@@ -461,7 +461,7 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
     settings = dict(seed=seed if not isinstance(seed, np.random.SeedSequence) else seed.entropy,
                     dt=h0, pause_substeps=int(S[K.S_M]), fps=fps, t_max=t_max, scheme=scheme,
                     events=events, w_zero=seg["w_zero"], min_pause=seg["min_pause"],
-                    end_quiet=seg["end_quiet"], min_flow_mass=seg["min_flow_mass"], start=start,
+                    end_quiet=seg["end_quiet"], min_flow_mass=seg["min_flow_mass"], quiet_mass=seg["quiet_mass"], start=start,
                     first_flow=first_flow, series_path=None if series_path is None else str(series_path))
     if thr is not None:
         S[K.S_EVMODE] = K.EV_THRESHOLDS
