@@ -287,3 +287,28 @@ def test_result_reports_each_flows_status_and_definition():
     assert set(st[st == "censored"].index) == cens_ids and 0 < len(cens_ids) < 40
     assert (st == "censored").sum() == res.n_censored
     assert res.event_definition.kind == "segmented"
+
+
+def test_first_compilation_is_announced_before_the_progress_bar(monkeypatch, capsys):
+    # the announcement is a timer around one flow of one frame through each driver: it speaks
+    # only when that takes longer than `after` (a compilation), and the bar starts after it
+    import time
+
+    calls = []
+    real_run = langevin._run
+
+    def slow_run(*args, **kw):
+        calls.append(kw["parallel"])
+        time.sleep(0.3)
+        return real_run(*args, **kw)
+
+    monkeypatch.setattr(langevin, "_run", slow_run)
+    res = simulate(P, 20, seed=1, progress=True)
+    err = capsys.readouterr().err
+    assert langevin.COMPILE_NOTE in err
+    assert err.index(langevin.COMPILE_NOTE) < err.index("simulate:")
+    assert calls[:2] == [True, False]  # both drivers warmed before the first chunk
+    assert res.n_flows == 20
+    monkeypatch.setattr(langevin, "_run", real_run)
+    simulate(P, 20, seed=1, progress=True)  # compiled: no announcement
+    assert langevin.COMPILE_NOTE not in capsys.readouterr().err

@@ -314,6 +314,30 @@ def _run(gid0, n, keys, P, S, table, start, *, cap, fcap, parallel):
     return o_start, o_len, o_mass, f_mass, f_x, f_y, diag
 
 
+#: Said when the first simulation after an install compiles the kernels (numba caches them after).
+COMPILE_NOTE = "compiling the simulator, once, about 40 s (later runs load it from the cache)"
+
+
+def _compile_first(gid0, keys, P, S, table, start, *, fcap, after: float = 1.0):
+    """Run one flow for one frame through each kernel a simulation calls (the parallel driver and
+    the serial one that re-runs overflowing flows), saying so on stderr if that takes longer than
+    ``after`` s: only a compilation does, numba's cache makes it instant on later runs."""
+    import sys
+    import threading
+
+    note = threading.Timer(after, lambda: print(COMPILE_NOTE, file=sys.stderr, flush=True))
+    note.daemon = True
+    note.start()
+    try:
+        S1 = S.copy()
+        S1[K.S_KMAX] = 1
+        cap = int(S[K.S_CAP])
+        _run(gid0, 1, keys, P, S1, table, start, cap=cap, fcap=fcap, parallel=True)
+        _run(gid0, 1, keys, P, S1, table, start, cap=cap, fcap=fcap, parallel=False)
+    finally:
+        note.cancel()
+
+
 def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = None, fps: float | None = None,
              t_max: float = 600.0, scheme: str = "cir", pause_substeps: int | None = None,
              w_zero: float | None = None, min_pause: float | None = None,
@@ -479,6 +503,8 @@ def simulate(params: LangevinParams, n_flows: int, *, seed, dt: float | None = N
     if progress:
         from tqdm.auto import tqdm
 
+        # before the bar: a bar started during the first compilation shows an ETA of hours
+        _compile_first(first_flow, keys, P, S, table, start_table, fcap=fcap)
         bar = tqdm(total=n_flows, unit="flow", desc="simulate", disable=False)
     parts = []
     cens_parts = []
