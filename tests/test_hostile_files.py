@@ -416,3 +416,253 @@ def test_literal_pickle_refuses_code_at_every_protocol():
         if proto >= 3:  # bytes and sets: literals from protocol 3 and 4 on; before, they are calls
             value = [b"z", {1, 2}, frozenset({1})] if proto >= 4 else [b"z"]
             assert literal_pickle(pickle.dumps(value, protocol=proto)) == value
+
+
+# ----------------------------------------------------------------------------- declared sizes, data elsewhere
+#: rows every dataset of a crafted file declares: 16 GB of float64 per column, in a file of a few kB
+BOMB_ROWS = 2_000_000_000
+BOMB_LAYOUTS = ["root-columns", "group-columns", "pandas-table", "pandas-fixed", "compound"]
+
+
+def _column_datasets(group, rows, names=("event_id", "frame", "particle", "x", "y", "diameter")):
+    """gzip-compressed chunked datasets declaring ``rows`` rows; only their first chunk is written,
+    so the file stays small and HDF5 hands back fill values for the rest."""
+    small = _table("snapshots")
+    for name in names:
+        d = group.create_dataset(name, shape=(rows,), maxshape=(None,), dtype="f8", chunks=(1 << 16,),
+                                 compression="gzip")
+        d[: len(small)] = small[name].to_numpy(float)
+
+
+def _inflate(h, name, rows):
+    """Dataset ``name`` rewritten chunked and gzip-compressed with ``rows`` rows along its row axis,
+    its values and attributes kept (the rest never written)."""
+    old = h[name]
+    data, attrs = old[()], dict(old.attrs)
+    axis = 0 if old.ndim == 1 or attrs.get("transposed", 0) else 1
+    shape = tuple(rows if i == axis else s for i, s in enumerate(old.shape))
+    del h[name]
+    d = h.create_dataset(name, shape=shape, maxshape=tuple(None if i == axis else s for i, s in enumerate(shape)),
+                         dtype=data.dtype, chunks=tuple(1 << 16 if i == axis else s for i, s in enumerate(shape)),
+                         compression="gzip")
+    d[tuple(slice(0, s) for s in data.shape)] = data
+    for k, v in attrs.items():
+        d.attrs[k] = v
+
+
+def _bomb(layout: str, path: Path, rows: int = BOMB_ROWS) -> Path:
+    """A small file whose snapshot/track table declares ``rows`` rows in each column, in the layouts
+    the readers read: the root's column datasets (issue 22's file), a group of them, a pandas
+    "table" store, a pandas "fixed" store and a compound dataset."""
+    snaps = _table("snapshots")
+    if layout in ("root-columns", "group-columns"):
+        with h5py.File(path, "w") as h:
+            _column_datasets(h if layout == "root-columns" else h.create_group("df"), rows)
+    elif layout == "pandas-table":
+        snaps.to_hdf(path, key="df", format="table", complevel=9, complib="zlib")
+        with h5py.File(path, "a") as h:
+            h["df/table"].resize((rows,))
+    elif layout == "pandas-fixed":
+        snaps.to_hdf(path, key="df", format="fixed")
+        with h5py.File(path, "a") as h:
+            for k in [k for k in h["df"] if k.endswith("_values") or k == "axis1"]:
+                _inflate(h, f"df/{k}", rows)
+    elif layout == "compound":
+        rec = snaps.to_records(index=False)
+        with h5py.File(path, "w") as h:
+            d = h.create_dataset("df", shape=(rows,), maxshape=(None,), dtype=rec.dtype, chunks=(1 << 14,),
+                                 compression="gzip")
+            d[: len(rec)] = rec
+    else:
+        raise AssertionError(layout)
+    return path
+
+
+def _run_measured(argv, tmp_path, *, address_space=4 << 30):
+    """``python -m hopperflow ARGV`` in a fresh process: (exit status, stderr, peak resident bytes).
+
+    The address-space limit only keeps a regression from taking the machine's memory (it would
+    end in a MemoryError); what is measured is the child's own peak RSS, from wait4.
+    """
+    import resource
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (address_space, address_space))
+        resource.setrlimit(resource.RLIMIT_CPU, (300, 300))
+
+    err = tmp_path / "stderr.txt"
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    with open(err, "w") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "hopperflow", *argv], stdout=subprocess.DEVNULL, stderr=fh,
+                                env=env, preexec_fn=limit)
+        _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)  # reaped here; Popen must not wait for it
+    peak = usage.ru_maxrss * (1 if sys.platform == "darwin" else 1024)
+    return proc.returncode, err.read_text(), peak
+
+
+def _bomb_commands(layout, path, out):
+    key = [] if layout == "root-columns" else ["--key", "df"]
+    small = ["--outlet-center", "0", "0", "--outlet-width", "3"]
+    argvs = [["arches", str(path), *small, *key, "--out", str(out / "a.parquet")]]
+    if layout != "root-columns":  # tracks are looked for under a key, not among the root's datasets
+        argvs.append(["analyze", str(path), *small, *key, "--out", str(out / "ev.parquet")])
+    return argvs
+
+
+@pytest.mark.skipif(not hasattr(os, "wait4"), reason="needs wait4 and resource limits (POSIX)")
+@pytest.mark.parametrize("layout", BOMB_LAYOUTS)
+def test_declared_rows_beyond_the_file_are_refused_before_reading(layout, tmp_path):
+    """Issue 22: six gzip datasets declaring 2e9 rows each (96 GB) in a file of kilobytes.  arches
+    read them until the OOM killer stopped it at 24 GB; every command now refuses the file from
+    shapes and item sizes alone, holding what it holds at start-up."""
+    path = _bomb(layout, tmp_path / f"{layout}.h5")
+    assert path.stat().st_size < 300_000
+    out = tmp_path / "out"
+    out.mkdir()
+    for argv in _bomb_commands(layout, path, out):
+        rc, err, peak = _run_measured(argv, tmp_path)
+        lines = err.strip().splitlines()
+        assert rc == 2, (argv, err)
+        assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in err, err
+        line = lines[0]
+        assert f"{layout}.h5: node '/" in line and "column" in line, line
+        assert f"{BOMB_ROWS} rows" in line and "over 1000 times its size" in line and "refused" in line, line
+        assert peak < 1 << 30, (argv, peak)
+        assert not any(out.iterdir())
+
+
+def test_datasets_each_under_the_cap_are_refused_together(tmp_path):
+    """Six datasets each declaring a fifth of what a small file may declare: any one of them
+    reads, the six together (what the snapshot reader reads) are refused before any is read."""
+    from hopperflow.io._hdf5 import _FLOOR, open_h5, table_node
+
+    rows = _FLOOR // 8 // 5
+    path = tmp_path / "six.h5"
+    with h5py.File(path, "w") as h:
+        _column_datasets(h, rows)
+    with open_h5(path) as f:
+        assert len(table_node(f, "/", str(path)).read(["x"])) == rows
+    with pytest.raises(HopperflowError) as info:
+        read_snapshots(path)
+    msg = str(info.value)
+    # h5py lists a group's datasets in name order
+    assert "\n" not in msg and f"six.h5: node '/', columns 'diameter', 'event_id', 'frame', 'particle', 'x', 'y', " \
+        f"{rows} rows" in msg, msg
+    assert "refused, nothing of it is read" in msg
+
+
+def test_nodes_each_under_the_cap_are_refused_together(tmp_path):
+    """A trackpy-style store of two frame nodes, each declaring a little over half of what the
+    file may: the first is read, the second is refused before it is, naming its node."""
+    from hopperflow.io._hdf5 import _FLOOR
+
+    rows = int(0.55 * _FLOOR) // 8 // 5
+    path = tmp_path / "frames.h5"
+    with h5py.File(path, "w") as h:
+        for n in (0, 1):
+            _column_datasets(h.create_group(f"Frame_{n}"), rows, names=("frame", "particle", "x", "y", "diameter"))
+    with pytest.raises(HopperflowError, match=r"frames.h5: node '/Frame_1', columns 'frame', .*with what was read "
+                                              r"from it before.*refused, nothing of it is read"):
+        read_tracks(path)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads the address space used from /proc")
+def test_a_read_beyond_the_memory_is_refused(tmp_path):
+    """Columns the file may declare (230 MB, under its cap) but the memory cannot take: with 200 MB
+    of address space left, the reader refuses them from their declared size instead of running
+    into a MemoryError or the OOM killer."""
+    from hopperflow.io._hdf5 import _FLOOR
+
+    rows = _FLOOR // 8 // 7
+    path = tmp_path / "wide.h5"
+    with h5py.File(path, "w") as h:
+        _column_datasets(h, rows)
+    code = ("import os, resource, sys\n"
+            "from hopperflow.errors import HopperflowError\n"
+            "from hopperflow.io.snapshots import read_snapshots\n"
+            "used = int(open('/proc/self/statm').read().split()[0]) * os.sysconf('SC_PAGE_SIZE')\n"
+            "resource.setrlimit(resource.RLIMIT_AS, (used + (200 << 20), resource.getrlimit(resource.RLIMIT_AS)[1]))\n"
+            "try:\n    read_snapshots(sys.argv[1])\nexcept HopperflowError as exc:\n    print(exc)\n")
+    res = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=120)
+    msg = res.stdout.strip()
+    assert res.returncode == 0 and "\n" not in msg, (res.stdout, res.stderr)
+    assert f"wide.h5: node '/', columns 'diameter', 'event_id', 'frame', 'particle', 'x', 'y', {rows} rows: " in msg, msg
+    assert "too large to read into memory (" in msg and "available" in msg and msg.endswith("nothing of it is read"), msg
+
+
+def test_series_file_declaring_more_than_it_holds(tmp_path):
+    """A series file whose one flow declares 2e9 frames (its datasets grown, never written) is
+    refused when opened, before a frame is read."""
+    path = tmp_path / "s.h5"
+    with SeriesWriter(path, fps=130.0) as w:
+        w.append(0, np.arange(5.0), np.ones(5), np.zeros(5))
+    with h5py.File(path, "a") as h:
+        for name in ("mass", "x", "y"):
+            h[name].resize((BOMB_ROWS,))
+        del h["offsets"]
+        h["offsets"] = np.array([0, BOMB_ROWS], np.int64)
+    with pytest.raises(HopperflowError, match=rf"s.h5: node '/', datasets 'flow_id', .*{BOMB_ROWS} frames: 26 GB "
+                                              r"declared in a file of .*refused, nothing of it is read"):
+        open_series(path)
+
+
+def _move_out(path: Path, name: str) -> Path:
+    """Dataset ``name`` of ``path`` rewritten with HDF5 external raw storage: same values, type and
+    attributes, its bytes in a second file beside it (returned)."""
+    raw = path.with_suffix(".raw")
+    with h5py.File(path, "a") as h:
+        old = h[name]
+        data, attrs = old[()], dict(old.attrs)
+        del h[name]
+        d = h.create_dataset(name, shape=data.shape, dtype=data.dtype,
+                             external=[(str(raw), 0, h5py.h5f.UNLIMITED)])
+        d[()] = data
+        for k, v in attrs.items():
+            d.attrs[k] = v
+    with h5py.File(path, "r") as h:  # the file is valid: h5py reads the values from the other file
+        assert h[name].id.get_create_plist().get_external_count() == 1
+        np.testing.assert_array_equal(h[name][()], data)
+    return raw
+
+
+@pytest.mark.parametrize("role", ROLES)
+def test_external_raw_storage_is_refused(role, tmp_path, capfd):
+    """A dataset whose bytes live in another file (``external=`` storage) is refused like an
+    external link, by the library readers and every command, naming file and dataset."""
+    path = tmp_path / f"{role}.h5"
+    _table(role).to_hdf(path, key="df", format="table")
+    raw = _move_out(path, "df/table")
+    want = f"{role}.h5: node '/df/table' keeps its data in another file (HDF5 external storage: '"
+    for read in _lib_readers(role, path):
+        with pytest.raises(HopperflowError) as info:
+            read()
+        msg = str(info.value)
+        assert msg.startswith(f"{path}: node '/df/table' keeps its data in another file"), msg
+        assert "\n" not in msg and raw.name in msg and msg.endswith("'); refused"), msg
+    out = tmp_path / "out"
+    out.mkdir()
+    for argv in _commands(role, path, out, tmp_path):
+        line = _check_refused(argv, capfd, tmp_path / "marker", out)
+        assert want in line, line
+
+
+def test_external_raw_storage_in_other_layouts(tmp_path, capfd):
+    """A column dataset of a group, or a block of a pandas "fixed" store, kept elsewhere."""
+    df = _table("tracks")
+    cols = tmp_path / "cols.h5"
+    with h5py.File(cols, "w") as h:
+        for c in df.columns:
+            h[f"tracks/{c}"] = df[c].to_numpy()
+    _move_out(cols, "tracks/x")
+    fixed = tmp_path / "fixed.h5"
+    df.to_hdf(fixed, key="df", format="fixed")
+    _move_out(fixed, "df/block0_values")
+    out = tmp_path / "out"
+    out.mkdir()
+    for path, node in ((cols, "/tracks/x"), (fixed, "/df/block0_values")):
+        with pytest.raises(HopperflowError, match=rf"node '{node}' keeps its data in another file"):
+            read_tracks(path)
+        line = _check_refused(["analyze", str(path), "--outlet-center", "10", "15", "--outlet-width", "30",
+                               "--out", str(out / "ev.parquet")], capfd, tmp_path / "marker", out)
+        assert f"{path.name}: node '{node}' keeps its data in another file" in line, line

@@ -21,7 +21,12 @@ dtypes before it reads any data:
   ``STACK_GLOBAL``, ``REDUCE``, ``BUILD``, ``INST``, ``OBJ``, ``NEWOBJ``, ``EXT*``, ``PERSID``, ...)
   makes the attribute refused, naming file, node and attribute.  Attributes that are not needed are
   never looked at;
-* external links and virtual datasets (data from other files) are refused.
+* external links, virtual datasets and datasets with external raw storage (data from other
+  files) are refused;
+* what a read would take is known before it is made (shape times item size): a node whose columns
+  declare more than the file can hold (:data:`_RATIO` times its size, at least :data:`_FLOOR`,
+  summed over everything read from the file) or than memory can take (:func:`available_memory`)
+  is refused, naming file, node and columns, before any of it is read.
 
 Layouts: pandas "fixed" frames (``pandas_type = 'frame'``: ``axis0`` column names, ``axis1`` row
 index, ``block<i>_items`` / ``block<i>_values``, several blocks for several dtypes), pandas "table"
@@ -33,6 +38,7 @@ one-dimensional datasets (one per column).
 from __future__ import annotations
 
 import contextlib
+import os
 import pickletools
 import re
 from pathlib import Path
@@ -44,7 +50,7 @@ from .._validate import reject_rows
 from ..errors import DataFileError, SchemaError
 
 __all__ = ["PickledValue", "literal_pickle", "open_h5", "table_node", "pandas_nodes", "read_hdf_table",
-           "natural_key", "HDF5_SUFFIXES"]
+           "natural_key", "available_memory", "HDF5_SUFFIXES"]
 
 HDF5_SUFFIXES = (".h5", ".hdf5", ".hdf")
 
@@ -237,17 +243,18 @@ _MISSING = object()
 
 
 class _Where:
-    """File and node, for messages."""
+    """File and node, for messages; and the read budget of the open file (None: per read)."""
 
-    def __init__(self, source: str, node: str):
+    def __init__(self, source: str, node: str, budget: "_Budget | None" = None):
         self.source = source
         self.node = node if node.startswith("/") else "/" + node
+        self.budget = budget
 
     def error(self, what: str, cls=DataFileError):
         return cls(f"{self.source}: node {self.node!r}: {what}")
 
     def child(self, name: str) -> "_Where":
-        return _Where(self.source, self.node.rstrip("/") + "/" + name)
+        return _Where(self.source, self.node.rstrip("/") + "/" + name, self.budget)
 
 
 def _raw_attr(obj, name: str, where: _Where):
@@ -331,6 +338,213 @@ def _int(obj, name, where, default=None):
         raise where.error(f"attribute {name!r} must be an integer") from None
 
 
+# ----------------------------------------------------------------------------- what a read may take
+#: A file's datasets may declare at most this multiple of its size.  Deflate (gzip, the filter
+#: pandas and PyTables use) packs at most about 1032:1, and a table of real measurements far less;
+#: more means chunks that were never written, which HDF5 returns as fill values of any declared
+#: size: a damaged or crafted file, refused before its rows are made up in memory.
+_RATIO = 1000
+#: Below this many declared bytes the ratio is not applied: a small file may hold a small table
+#: of constants.
+_FLOOR = 256 << 20
+#: The share of the available memory one read may take: the DataFrame, the concatenation and the
+#: validation that follow copy about as much again.
+_MEMORY_SHARE = 0.5
+#: Reads smaller than this are not weighed against the memory: looking it up costs about as much
+#: as reading a small node, and a trackpy store has one node per frame.
+_SMALL_READ = 32 << 20
+_UNLIMITED = 1 << 60  # cgroup v1 writes "no limit" as a number near 2**63
+
+
+def _size(n: float) -> str:
+    """Bytes for messages, decimal units (``'80 GB'``, ``'20.6 kB'``)."""
+    for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
+        if abs(n) < 1000 or unit == "PB":
+            return f"{n:.0f} {unit}" if unit == "B" or abs(n) >= 100 else f"{n:.3g} {unit}"
+        n /= 1000
+    return f"{n:.3g} PB"  # pragma: no cover
+
+
+def _read_int(path: str, field: str | None = None) -> int | None:
+    """An integer from a /proc or /sys file: the whole file, or the line ``field value``."""
+    try:
+        with open(path) as fh:
+            text = fh.read()
+    except OSError:
+        return None
+    if field is None:
+        text = text.strip()
+        return int(text) if text.isdigit() else None
+    for line in text.splitlines():
+        parts = line.replace(":", " ").split()
+        if len(parts) >= 2 and parts[0] == field and parts[1].isdigit():
+            return int(parts[1]) * (1024 if parts[2:3] == ["kB"] else 1)
+    return None
+
+
+def _cgroup_room() -> int | None:
+    """Memory left under this process's cgroup limit (v2 or v1), page cache it can reclaim counted
+    as free; None without a limit.  A container's limit is what the OOM killer enforces, and the
+    system's MemAvailable does not see it."""
+    try:
+        with open("/proc/self/cgroup") as fh:
+            lines = fh.read().splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        hier, _, rest = line.partition(":")
+        controllers, _, rel = rest.partition(":")
+        if hier == "0" and controllers == "":  # v2
+            dirs, files = ["/sys/fs/cgroup" + rel.rstrip("/"), "/sys/fs/cgroup"], ("memory.max", "memory.current")
+            inactive = "inactive_file"
+        elif "memory" in controllers.split(","):  # v1
+            dirs = ["/sys/fs/cgroup/memory" + rel.rstrip("/"), "/sys/fs/cgroup/memory"]
+            files, inactive = ("memory.limit_in_bytes", "memory.usage_in_bytes"), "total_inactive_file"
+        else:
+            continue
+        for d in dirs:
+            limit = _read_int(f"{d}/{files[0]}")
+            used = _read_int(f"{d}/{files[1]}")
+            if limit is None or used is None:
+                continue
+            if limit >= _UNLIMITED:
+                break
+            return max(0, limit - used + (_read_int(f"{d}/memory.stat", inactive) or 0))
+    return None
+
+
+def _address_space_room() -> int | None:
+    """Address space left under ``RLIMIT_AS`` (None without a limit)."""
+    try:
+        import resource
+    except ImportError:  # not on Windows
+        return None
+    soft = resource.getrlimit(resource.RLIMIT_AS)[0]
+    if soft == resource.RLIM_INFINITY:
+        return None
+    try:
+        with open("/proc/self/statm") as fh:
+            used = int(fh.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        used = 0
+    return max(0, soft - used)
+
+
+def available_memory() -> int | None:
+    """Bytes this process can still allocate: the least of the system's estimate, the room under
+    its cgroup's memory limit and under its address-space limit (``RLIMIT_AS``).
+
+    The system's estimate is Linux's ``MemAvailable`` (``/proc/meminfo``), else psutil's where it
+    is installed, else ``os.sysconf('SC_AVPHYS_PAGES')`` (free pages only, so less).
+
+    Returns
+    -------
+    int or None
+        Bytes; None where none of these is known.
+
+    Examples
+    --------
+    >>> m = available_memory()
+    >>> m is None or m >= 0
+    True
+    """
+    found = []
+    system = _read_int("/proc/meminfo", "MemAvailable")
+    if system is None:
+        try:
+            import psutil
+
+            system = int(psutil.virtual_memory().available)
+        except Exception:  # not installed, or no estimate on this system
+            try:
+                system = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+            except (ValueError, OSError, AttributeError):
+                system = None
+    for room in (system, _cgroup_room(), _address_space_room()):
+        if room is not None:
+            found.append(room)
+    return min(found) if found else None
+
+
+def _extent(shape) -> str:
+    return f"{shape[0]} rows" if len(shape) == 1 else f"shape {tuple(int(s) for s in shape)}"
+
+
+def _labels(names) -> str:
+    """``column 'x'`` or ``columns 'x', 'y', ...`` for messages."""
+    names = list(names)
+    shown = ", ".join(repr(_short(str(n), 40)) for n in names[:6]) + (f", ... ({len(names)} columns)"
+                                                                       if len(names) > 6 else "")
+    return f"column{'s' if len(names) > 1 else ''} {shown}"
+
+
+class _Budget:
+    """What the readers of one open file may take from it.
+
+    ``declare`` charges the declared size of whole datasets (or compound fields), each counted
+    once, against the file's cap (:data:`_RATIO` times its size, at least :data:`_FLOOR`): the sum
+    over everything a command reads, so that many datasets each under the cap are refused
+    together.  ``hold`` compares what one read makes in memory with the memory available then
+    (which already lacks what earlier reads hold).
+    """
+
+    def __init__(self, path):
+        try:
+            self.file_size = int(os.path.getsize(path))
+        except (OSError, TypeError, ValueError):
+            self.file_size = 0
+        self.cap = max(_FLOOR, _RATIO * self.file_size)
+        self.declared: dict = {}
+        self.total = 0
+
+    def declare(self, parts: dict, where: _Where, what: str) -> None:
+        """Charge ``parts`` (key -> declared bytes); :class:`DataFileError` when the file's total
+        would exceed the cap.  ``what`` names the columns and rows for the message."""
+        new = {k: int(v) for k, v in parts.items() if k not in self.declared}
+        total = self.total + sum(new.values())
+        if total > self.cap:
+            before = f" ({_size(total)} with what was read from it before)" if self.total else ""
+            raise DataFileError(
+                f"{where.source}: node {where.node!r}, {what}: {_size(sum(parts.values()))} declared in a file of "
+                f"{_size(self.file_size)}{before}, over {_RATIO} times its size (chunks never written: a damaged or "
+                "crafted file); refused, nothing of it is read")
+        self.declared.update(new)
+        self.total = total
+
+    def hold(self, nbytes: int, where: _Where, what: str) -> None:
+        """:class:`DataFileError` when a read of ``nbytes`` would take more than its share of the
+        memory available now."""
+        if nbytes < _SMALL_READ:
+            return
+        room = available_memory()
+        if room is not None and nbytes > _MEMORY_SHARE * room:
+            raise DataFileError(
+                f"{where.source}: node {where.node!r}, {what}: {_size(nbytes)}, too large to read into memory "
+                f"({_size(room)} available, and reading it takes about twice its size); refused, nothing of it "
+                "is read")
+
+
+def _budget_of(f) -> _Budget:
+    """The budget of an open file, made when first asked for and kept on the file object, so that
+    every node read from it is charged to one total."""
+    b = getattr(f, "_hopperflow_budget", None)
+    if b is None:
+        b = _Budget(f.filename)
+        with contextlib.suppress(AttributeError):
+            f._hopperflow_budget = b
+    return b
+
+
+def _selected(shape, sel) -> int:
+    """Elements that ``sel`` (``()``, or a tuple of slices and integers) picks from ``shape``."""
+    sel = sel if isinstance(sel, tuple) else (sel,)
+    n = 1
+    for i, dim in enumerate(shape):
+        s = sel[i] if i < len(sel) else slice(None)
+        n *= len(range(*s.indices(int(dim)))) if isinstance(s, slice) else 1
+    return n
+
+
 # ----------------------------------------------------------------------------- files and nodes
 @contextlib.contextmanager
 def open_h5(path, what: str = "HDF5 file"):
@@ -379,9 +593,25 @@ def _get(group, name: str, where: _Where):
             obj = obj[part]
         except Exception as exc:
             raise DataFileError(f"{where.source}: node {here!r} unreadable ({type(exc).__name__}; truncated?)") from None
-    if isinstance(obj, h5py.Dataset) and obj.is_virtual:
-        raise DataFileError(f"{where.source}: node {obj.name!r} is a virtual dataset (data from other files); refused")
+    if isinstance(obj, h5py.Dataset):
+        _check_local(obj, where)
     return obj
+
+
+def _check_local(ds, where: _Where) -> None:
+    """Refuse a dataset whose data lives in other files: a virtual dataset, or external raw
+    storage (which reads any file the name points to, ``/etc/passwd`` as well, as numbers)."""
+    if ds.is_virtual:
+        raise DataFileError(f"{where.source}: node {ds.name!r} is a virtual dataset (data from other files); refused")
+    try:
+        plist = ds.id.get_create_plist()
+        external = plist.get_external(0)[0] if plist.get_external_count() > 0 else None
+    except Exception as exc:
+        raise DataFileError(f"{where.source}: node {ds.name!r} unreadable ({type(exc).__name__}; damaged file?)") from None
+    if external is not None:
+        name = external.decode("utf-8", "replace") if isinstance(external, bytes) else str(external)
+        raise DataFileError(f"{where.source}: node {ds.name!r} keeps its data in another file (HDF5 external storage: "
+                            f"{_short(name, 200)!r}); refused")
 
 
 def _is_pickled_dataset(ds) -> bool:
@@ -404,9 +634,20 @@ def _pickled_column(where: _Where, column) -> SchemaError:
                        "save the table with format='table' or as Parquet")
 
 
-def _read(ds, sel, where: _Where):
+def _read(ds, sel, where: _Where, fields=None):
+    """``ds[sel]`` (of a compound dataset only ``fields``), refused before any of it is read when
+    its data is elsewhere or it declares more than the file's budget or the memory allows."""
+    _check_local(ds, where)
+    budget = where.budget or _Budget(ds.file.filename)
+    if fields is None:
+        sizes = {(ds.name, None): ds.dtype.itemsize}
+    else:
+        sizes = {(ds.name, f): ds.dtype.fields[f][0].itemsize for f in fields}
+    what = _extent(ds.shape) if fields is None else f"{_labels(fields).replace('column', 'field', 1)}, {_extent(ds.shape)}"
+    budget.declare({k: int(ds.size) * v for k, v in sizes.items()}, where, what)
+    budget.hold(_selected(ds.shape, sel) * sum(sizes.values()), where, what)
     try:
-        return ds[sel]
+        return ds.fields(list(fields))[sel] if fields is not None else ds[sel]
     except MemoryError:
         raise where.error("too large to read into memory") from None
     except Exception as exc:
@@ -476,6 +717,31 @@ class _Node:
         if unknown:
             raise self.where.error(f"no column {unknown[0]!r}", SchemaError)
         return list(columns)
+
+    def _parts(self, want) -> dict:
+        """(dataset, field) -> (declared bytes of all its rows, bytes a read takes per row), for
+        the datasets that reading ``want`` touches."""
+        raise NotImplementedError
+
+    def declare(self, columns=None) -> None:
+        """Charge ``columns`` (all rows) to the file's budget before a read in chunks, so that a
+        node declaring more than its file can hold is refused before its first chunk."""
+        want = self._want(columns)
+        if self.where.budget is not None:
+            self.where.budget.declare({k: v[0] for k, v in self._parts(want).items()}, self.where,
+                                      f"{_labels(want)}, {self.nrows} rows")
+
+    def _check_size(self, want, start, stop) -> None:
+        """Refuse the read of rows ``start:stop`` of ``want`` before any of it is made: the
+        columns' total over the node (not one dataset at a time) against the file's budget, the
+        rows asked for against the memory."""
+        budget = self.where.budget
+        if budget is None or not want:
+            return
+        parts = self._parts(want)
+        budget.declare({k: v[0] for k, v in parts.items()}, self.where, f"{_labels(want)}, {self.nrows} rows")
+        budget.hold((stop - start) * sum(v[1] for v in parts.values()), self.where,
+                    f"{_labels(want)}, {stop - start} rows")
 
 
 class _FixedFrame(_Node):
@@ -573,9 +839,27 @@ class _FixedFrame(_Node):
             return None  # only a name: a pickled one is ignored, never evaluated
         return name if isinstance(name, str) else None
 
+    def _parts(self, want) -> dict:
+        parts: dict = {}
+        for c in want:
+            b = self.where_col[c][0]
+            ds, items, _transposed, _vt, shape, pickled = self.blocks[b]
+            if pickled:
+                continue  # refused when read
+            n_want = sum(1 for w in want if self.where_col[w][0] == b)
+            if shape is not None:
+                # the zeros of a placeholder are as many rows as the other blocks (or its
+                # attribute) declare, at most 8 bytes each
+                parts[(ds.name, "placeholder")] = (self.nrows * n_want * 8, n_want * 8)
+            else:
+                size = ds.dtype.itemsize
+                parts[(ds.name, None)] = (int(ds.size) * size, size * (len(items) if len(items) <= 8 else n_want))
+        return parts
+
     def read(self, columns=None, start=0, stop=None) -> pd.DataFrame:
         want = self._want(columns)
         start, stop = self._span(start, stop)
+        self._check_size(want, start, stop)
         out = {}
         cache: dict = {}
         for c in want:
@@ -665,6 +949,14 @@ class _PandasTable(_Node):
         self.depth = depth
         self.index_name = self._index_name()
 
+    def _parts(self, want) -> dict:
+        parts: dict = {}
+        for c in want:
+            f = self.cols[c][0]
+            size = self.ds.dtype.fields[f][0].itemsize
+            parts[(self.ds.name, f)] = (self.nrows * size, size)
+        return parts
+
     def _index_name(self):
         try:
             info = attr_value(self.g, "info", self.where)
@@ -728,8 +1020,9 @@ class _PandasTable(_Node):
                 raise self.where.error(f"column {c!r} has an unsupported type ({self.ds.dtype.fields[f][0]})",
                                        SchemaError)
             metas[f] = m
+        self._check_size(want, start, stop)
         if stop > start and fields:
-            raw = _read(self.ds.fields(fields), np.s_[start:stop], self.tw)
+            raw = _read(self.ds, np.s_[start:stop], self.tw, fields=fields)
         else:
             raw = np.zeros(0, dtype=[(f, self.ds.dtype.fields[f][0]) for f in fields])
         out = {}
@@ -776,6 +1069,10 @@ class _Compound(_Node):
         self.nrows = int(ds.shape[0])
         self.columns = list(ds.dtype.names)
 
+    def _parts(self, want) -> dict:
+        return {(self.ds.name, c): (self.nrows * self.ds.dtype.fields[c][0].itemsize,
+                                    self.ds.dtype.fields[c][0].itemsize) for c in want}
+
     def read(self, columns=None, start=0, stop=None) -> pd.DataFrame:
         import h5py
 
@@ -787,7 +1084,8 @@ class _Compound(_Node):
                 if t.kind in "OV" and h5py.check_string_dtype(t) is None:
                     raise _pickled_column(self.where, c)
                 raise self.where.error(f"column {c!r} has an unsupported type ({t})", SchemaError)
-        raw = _read(self.ds.fields(want), np.s_[start:stop], self.where) if want else None
+        self._check_size(want, start, stop)
+        raw = _read(self.ds, np.s_[start:stop], self.where, fields=want) if want else None
         out = {}
         for c in want:
             a = raw[c]
@@ -825,11 +1123,16 @@ class _Columns(_Node):
         self.nrows = int(next(iter(lengths.values())))
         self.columns = list(self.ds)
 
+    def _parts(self, want) -> dict:
+        return {(self.ds[c].name, None): (int(self.ds[c].size) * self.ds[c].dtype.itemsize, self.ds[c].dtype.itemsize)
+                for c in want}
+
     def read(self, columns=None, start=0, stop=None) -> pd.DataFrame:
         import h5py
 
         want = self._want(columns)
         start, stop = self._span(start, stop)
+        self._check_size(want, start, stop)
         out = {}
         for c in want:
             d = self.ds[c]
@@ -851,7 +1154,7 @@ def table_node(f, name: str, source: str) -> _Node:
     group of column datasets.  Only attributes and shapes are read."""
     import h5py
 
-    where = _Where(source, name)
+    where = _Where(source, name, _budget_of(f))
     obj = _get(f, name, where) if name.strip("/") else f
     if obj is None:
         raise DataFileError(f"{source}: no node {name!r} in the HDF5 file")
@@ -956,7 +1259,7 @@ def _index_values(f, node):
         else:
             if "index" not in node.ds.dtype.names or node.ds.dtype.fields["index"][0].kind not in "iuf":
                 return None
-            vals = _read(node.ds.fields(["index"]), (), node.tw)["index"]
+            vals = _read(node.ds, (), node.tw, fields=["index"])["index"]
         return vals if len(vals) == node.nrows else None
     except DataFileError:
         return None

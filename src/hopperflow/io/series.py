@@ -164,10 +164,10 @@ class SeriesFile:
         unpickled; a pickled attribute is refused)."""
         import h5py
 
-        from ._hdf5 import _get, _Where, attr_value
+        from ._hdf5 import _Budget, _get, _Where, attr_value
 
         h = self._h5
-        where = _Where(str(self.path), "/")
+        where = self._where = _Where(str(self.path), "/", _Budget(self.path))
         fmt = attr_value(h, "format", where)
         if fmt != FORMAT:
             shown = fmt if isinstance(fmt, (str, int, float)) or fmt is None else type(fmt).__name__
@@ -185,6 +185,12 @@ class SeriesFile:
                     "flow_id", "offsets", "y") else "iuf"):
                 raise DataFileError(f"{self.path}: dataset {name!r} must be a one-dimensional array of "
                                     f"{'integers' if name in ('flow_id', 'offsets', 'y') else 'numbers'} (damaged file)")
+        # every frame is read in the end (segment, iter_chunks): all five count against the file's size
+        names = ("flow_id", "offsets", "mass", "x", "y")
+        where.budget.declare({(n, None): h[n].size * h[n].dtype.itemsize for n in names}, where,
+                             "datasets " + ", ".join(map(repr, names)) + f", {h['mass'].shape[0]} frames")
+        where.budget.hold(h["flow_id"].size * 8 + h["offsets"].size * 8, where,
+                          f"datasets 'flow_id', 'offsets', {h['flow_id'].shape[0]} flows")
         fps = attr_value(h, "fps", where)
         if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not np.isfinite(fps) or fps <= 0:
             raise DataFileError(f"{self.path}: attribute 'fps' must be a number > 0 (damaged file)")
@@ -240,6 +246,9 @@ class SeriesFile:
         return Flow(int(self.flow_ids[index]), np.arange(hi - lo) / self.fps, x, y, mass)
 
     def _slab(self, lo: int, hi: int):
+        h = self._h5
+        self._where.budget.hold((hi - lo) * sum(h[n].dtype.itemsize for n in ("mass", "x", "y")), self._where,
+                                f"datasets 'mass', 'x', 'y', frames {lo}..{hi - 1}")
         try:
             return self._h5["mass"][lo:hi], self._h5["x"][lo:hi], self._h5["y"][lo:hi]
         except Exception:

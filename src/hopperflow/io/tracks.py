@@ -260,6 +260,7 @@ def _hdf_chunks(path: Path, mapping: dict, key, chunk_rows, flows, frames):
             return
         node = table_node(f, what, source)
         usecols = _hdf_usecols(node, mapping, source)
+        node.declare(usecols)  # a node that declares more than its file can hold: refused before the first chunk
         selcols = [c for c, on in ((mapping.get("frame", "frame"), frames is not None),
                                    (mapping.get("flow_id", "flow_id"), flows is not None))
                    if on and c in node.columns]
