@@ -34,9 +34,14 @@ def _report(tmp_path):
     ax.set_xlabel("t (s)")
     figs = [ReportFigure("fig_test", "A test figure", fig, "exp(-t)")]
     write_figures(figs, tmp_path / "figures")
+    from hopperflow.verdict import compare_with_paper
+
     results = {"p": {"paper": 0.595, "this_run": 0.59, "ci": [0.58, 0.60], "unit": ""},
                "tau_f": {"paper": 0.77, "this_run": 0.9, "ci": [0.85, 0.95], "unit": "s"}}
     write_results_json(results, tmp_path / "results.json")
+    for rec in results.values():
+        v = compare_with_paper(rec["this_run"], rec["ci"], rec["paper"], n_run=1000, n_paper=35_000)
+        rec.update(z=v.z, verdict=v.verdict)
     return write_report(tmp_path / "report.html", title="Test report", results=results, figures=figs,
                         params={"x0": 90.0}, seed=3, settings={"flows": 10}, notes=["a note"])
 
@@ -50,8 +55,9 @@ def test_report_is_self_contained(tmp_path):
     assert (tmp_path / "figures" / "fig_test.pdf").read_bytes()[:4] == b"%PDF"
     data = json.loads((tmp_path / "results.json").read_text())
     assert data["p"] == {"paper": 0.595, "this_run": 0.59, "ci": [0.58, 0.60], "unit": ""}
-    # the paper's value inside / outside this run's interval is marked
+    # each row's verdict from the combined uncertainty is marked, with its z-score
     assert "class='agree'>0.59" in text and "class='disagree'>0.9" in text
+    assert "<td>-0.96</td>" in text and "class='disagree'>disagree</td>" in text
 
 
 @pytest.mark.skipif(BROWSER is None, reason="no Chromium on this machine (dev.py test installs it where it can)")

@@ -98,3 +98,59 @@ def test_arches_compared_with_the_paper(run):
     assert "Arch screen: which virtual-hopper setting" in html
     if none:
         assert f"reproduces the paper&#x27;s sign of {', '.join(none)}" in html
+
+
+def _hand_z(this, lo, hi, printed, n_run, n_paper):
+    # the rule written out again: the run's se from its 95% interval, the paper's counting error
+    # on n_paper flows scaled from it, the rounding of the printed digits as a uniform error
+    se = (hi - lo) / 3.919927969080108
+    decimals = len(repr(float(printed)).split(".")[1].rstrip("0"))
+    var = se**2 + (se**2 * n_run / n_paper if n_paper else 0.0) + (0.5 * 10.0**-decimals) ** 2 / 3.0
+    return (this - printed) / math.sqrt(var)
+
+
+def test_verdict_against_hand_computed_z_scores():
+    from hopperflow.verdict import compare_with_paper
+
+    cases = [  # (this run, ci, printed, n_run, n_paper, verdict)
+        (0.6012, (0.5976, 0.6048), 0.595, 42_000, 35_000, "tension"),  # the fresh-clone row of p
+        (0.7698, (0.7489, 0.7917), 0.77, 2_000, 35_000, "agree"),
+        (1.3458, (1.3393, 1.3523), 1.26, 200_000, 35_000, "disagree"),
+        (0.8851, (0.8744, 0.8957), 0.89, 2_000, None, "agree"),
+        (116.7 + 0.9, (116.2, 119.0), 116.7, 42_000, 35_000, "agree"),
+    ]
+    for this, ci, printed, n_run, n_paper, verdict in cases:
+        v = compare_with_paper(this, ci, printed, n_run=n_run, n_paper=n_paper)
+        assert v.z == pytest.approx(_hand_z(this, *ci, printed, n_run, n_paper), rel=1e-12)
+        assert v.verdict == verdict, (this, printed, v)
+    # p: 0.0062 over sqrt(0.001837^2 (1 + 42/35) + 0.0005^2 / 3) = 2.263
+    v = compare_with_paper(0.6012, (0.5976, 0.6048), 0.595, n_run=42_000, n_paper=35_000)
+    assert v.z == pytest.approx(2.2631, abs=1e-4)
+    # the boundaries: |z| < 2 agrees, 2 <= |z| < 3 is tension, beyond disagrees
+    ref = 5.123456789  # rounding error 3e-10: z is the distance in units of se_run = 1
+    ci = (ref - 1.959963984540054, ref + 1.959963984540054)
+    for z, verdict in ((1.999, "agree"), (2.001, "tension"), (2.999, "tension"), (3.001, "disagree"),
+                       (-3.5, "disagree")):
+        assert compare_with_paper(ref + z, ci, ref, n_run=1, n_paper=None).verdict == verdict
+
+
+@pytest.mark.slow
+def test_every_row_has_its_verdict(run):
+    data = json.loads((run.out / "results.json").read_text())
+    n_run = 2000
+    for key in KEYS:
+        rec = data[key]
+        n_paper = None if key == "delta_tilde_law_a" else 35_000
+        ref = 0.697 if key == "c" else PAPER_VALUES[key]
+        z = _hand_z(rec["this_run"], *rec["ci"], ref, n_run, n_paper)
+        assert rec["z"] == pytest.approx(z, rel=1e-9), key
+        want = "agree" if abs(z) < 2 else "tension" if abs(z) < 3 else "disagree"
+        assert rec["verdict"] == want, key
+        assert rec["paper_flows"] == n_paper
+    html = (run.out / "report.html").read_text()
+    assert "<th>verdict</th>" in html and f"{data['p']['z']:+.2f}" in html
+    # the virtual hopper through the user's path, as the engine ended it
+    d = data["dem_sample_pipeline"]
+    assert d["n_flows"] == d["n_complete"] == d["engine_clogs"] == 250 and d["n_censored"] == 0
+    assert d["pauses"] == d["label_stops_pauses"]
+    assert "The virtual hopper through the laboratory's path" in html

@@ -112,16 +112,45 @@ h1 { font-size: 1.7em; margin-bottom: 0.2em; } h2 { border-bottom: 1px solid #bb
 table { border-collapse: collapse; margin: 1em 0; font-family: Helvetica, Arial, sans-serif; font-size: 0.92em; }
 th, td { border: 1px solid #ccc; padding: 0.3em 0.7em; text-align: right; }
 th { background: #f0f0f0; } td.key, th.key { text-align: left; font-family: monospace; }
-td.agree { background: #e8f5e9; } td.disagree { background: #fff3e0; }
+td.agree { background: #e8f5e9; } td.disagree { background: #fff3e0; } td.tension { background: #fffde7; }
 figure { margin: 1.5em 0; } figure img { max-width: 100%; border: 1px solid #ddd; }
 figcaption { font-size: 0.9em; color: #444; } .meta { font-family: monospace; font-size: 0.85em; }
 .note { font-size: 0.9em; color: #555; }
 """
 
 
+def _dem_pipeline_html(d: dict | None) -> str:
+    """One row: the virtual-hopper sample through analyze -> stats, beside the engine's outcome."""
+    if not d:
+        return ""
+    par = d["parameters"]
+
+    def est(k):
+        return f"{_fmt(par[k]['estimate'])} [{_fmt(par[k]['ci'][0])}, {_fmt(par[k]['ci'][1])}]"
+
+    ok = d["n_complete"] == d["engine_clogs"] and d["n_censored"] == 0 and d["pauses"] == d["label_stops_pauses"]
+    cls = "agree" if ok else "disagree"
+    gof = "agree" if d["pause_count_pvalue"] > 0.01 else "disagree"
+    return ("<h2>The virtual hopper through the laboratory's path</h2>"
+            "<table><thead><tr><th class='key'>sample</th><th>flows</th><th>complete / censored</th>"
+            "<th>engine's clogs</th><th>pauses (segmentation / label_stops)</th><th>p</th><th>tau_F (s)</th>"
+            "<th>tau_P (s)</th><th>m_F (m_L)</th><th>pause-count law, p-value</th><th>clog time KS, p-value</th>"
+            "<th>mass KS, p-value</th></tr></thead><tbody>"
+            f"<tr><td class='key'>sample_mass.parquet</td><td>{d['n_flows']}</td>"
+            f"<td class='{cls}'>{d['n_complete']} / {d['n_censored']}</td><td>{d['engine_clogs']}</td>"
+            f"<td class='{cls}'>{d['pauses']} / {d['label_stops_pauses']}</td><td>{est('p')}</td><td>{est('tau_f')}</td>"
+            f"<td>{est('tau_p')}</td><td>{est('m_f')}</td><td class='{gof}'>{_fmt(d['pause_count_pvalue'])}</td>"
+            f"<td>{_fmt(d['clog_time_ks_pvalue'])}</td><td>{_fmt(d['mass_ks_pvalue'])}</td></tr></tbody></table>"
+            "<p class='note'>The shipped LAMMPS sample's mass series through <code>hopperflow analyze</code> and "
+            "<code>hopperflow stats</code>, as a user would run them: its recordings stop 5 s after the last grain, "
+            "the experiment's rule, and every flow the engine ended in a clog is a complete flow; the four-state fit "
+            "(95% intervals) and its goodness of fit (chi-square of the pause counts, Kolmogorov-Smirnov of the "
+            "clogging times and masses against the four-state laws). docs/dem.md.</p>")
+
+
 def write_report(path, *, title: str, results: dict, figures: list[ReportFigure], params: dict,
                  seed, settings: dict, notes: list[str] = (), arch_comparison: list[dict] | None = None,
-                 arch_screen: dict | None = None) -> Path:
+                 arch_screen: dict | None = None, dem_pipeline: dict | None = None) -> Path:
     """Write the one-page HTML report atomically.
 
     Parameters
@@ -131,7 +160,8 @@ def write_report(path, *, title: str, results: dict, figures: list[ReportFigure]
     title : str
         Page title.
     results : dict
-        ``{key: {"paper": float | None, "this_run": float, "ci": [lo, hi], "unit": str, "note": str}}``.
+        ``{key: {"paper": float | None, "this_run": float, "ci": [lo, hi], "unit": str, "note": str,
+        "z": float, "verdict": str}}`` (``z`` and ``verdict`` from :func:`hopperflow.verdict.compare_with_paper`).
     figures : list of ReportFigure
         Figures, already written by :func:`write_figures` (their PNG bytes are embedded).
     params : dict
@@ -149,17 +179,21 @@ def write_report(path, *, title: str, results: dict, figures: list[ReportFigure]
         The virtual hopper's arch screen as ``results.json`` holds it (``settings``: one dict per
         setting with its verdict for each measure; ``signs_reproduced_by``), shown as a table of
         settings against measures.
+    dem_pipeline : dict, optional
+        The virtual-hopper sample through ``analyze`` -> ``stats`` (``results.json``'s
+        ``dem_sample_pipeline``), shown as one row beside the four-state fit and its goodness of fit.
     """
     rows = []
     for key, rec in results.items():
         paper, this, ci = rec.get("paper"), rec.get("this_run"), rec.get("ci") or [None, None]
-        ref = rec.get("paper_consistent", paper)  # a printed number known to be a typo is compared in its corrected form
-        cls = ""
-        if ref is not None and ci[0] is not None and ci[1] is not None:
-            cls = "agree" if ci[0] <= ref <= ci[1] else "disagree"
+        verdict = rec.get("verdict")
+        cls = verdict or ""
+        z = rec.get("z")
         rows.append(
             f"<tr><td class='key'>{html.escape(key)}</td><td>{_fmt(paper)}</td><td class='{cls}'>{_fmt(this)}</td>"
-            f"<td>{_fmt(ci[0])} &ndash; {_fmt(ci[1])}</td><td>{_fmt(rec.get('corrected'))}</td>"
+            f"<td>{_fmt(ci[0])} &ndash; {_fmt(ci[1])}</td>"
+            f"<td>{'&ndash;' if z is None else f'{z:+.2f}'}</td><td class='{cls}'>{html.escape(verdict or '')}</td>"
+            f"<td>{_fmt(rec.get('corrected'))}</td>"
             f"<td>{html.escape(rec.get('unit', ''))}</td>"
             f"<td class='note' style='text-align:left'>{html.escape(rec.get('note', ''))}</td></tr>"
         )
@@ -217,13 +251,17 @@ def write_report(path, *, title: str, results: dict, figures: list[ReportFigure]
 <p class="note">Hathcock, Dillavou, Hanlan, Durian &amp; Tu, <em>Stochastic dynamics of granular hopper flows:
 a configurational mode controls the stability of clogs</em>, reproduced with hopperflow. Seed {html.escape(str(seed))}.</p>
 <h2>The paper's numbers and this run's</h2>
-<table><thead><tr><th class="key">quantity</th><th>paper</th><th>this run</th><th>95% interval</th><th>corrected</th><th>unit</th><th class="key">note</th></tr></thead>
+<table><thead><tr><th class="key">quantity</th><th>paper</th><th>this run</th><th>95% interval</th><th>z</th><th>verdict</th><th>corrected</th><th>unit</th><th class="key">note</th></tr></thead>
 <tbody>{''.join(rows)}</tbody></table>
-<p class="note">Green: the paper's value lies inside this run's 95% interval; orange: it does not. "This run" is
+<p class="note">z: this run minus the paper over the combined standard error of this run, of the paper's own
+counting (the same statistic on the paper's 35,000 flows at D = 3.86 d_L) and of the paper's rounding of its
+printed digits; verdict: agree for |z| &lt; 2 (green), tension for 2 &le; |z| &lt; 3 (yellow), disagree beyond
+(orange); the outlet law's a has no stated error in the paper, only its rounding counts (hopperflow.verdict). "This run" is
 what the laboratory's segmentation measures, the quantity the paper's printed values are to be compared with;
 "corrected" is the four-state parameter behind it, corrected for the pauses and restarts the segmentation
 cannot see (docs/fourstate.md).</p>
 <ul class="note">{note_html}</ul>
+{_dem_pipeline_html(dem_pipeline)}
 {arch_html}
 <h2>Figures</h2>
 {''.join(figs)}

@@ -54,6 +54,10 @@ _NOTES = {
 }
 #: Outlet sizes D/d_L of the reproduction (the paper's main outlet and four around it).
 OUTLETS: tuple[float, ...] = (3.3, 3.6, 3.86, 4.2, 4.6)
+#: Flows behind the paper's printed numbers at D = 3.86 d_L ("over 35,000 flows"): their counting
+#: error enters each row's verdict (:mod:`hopperflow.verdict`).  The outlet law's a is fitted over
+#: five outlets and the paper gives it no error: only its rounding is counted there.
+PAPER_FLOWS = 35_000
 MAIN_OUTLET = 3.86
 PRESET = "paper-D3.86"
 
@@ -326,12 +330,19 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
         notes.append(f"Fokker-Planck fit of the W histograms failed: {exc}")
     timings["outlets"] = time.perf_counter() - t0
 
-    # the printed c is 1 - c; the report colours this row against the value consistent with the paper
+    # the printed c is 1 - c; the row is compared with the value consistent with the paper
     results["c"]["paper_consistent"] = 0.697
+    n_run = int(events["flow_id"].nunique())
     for key, rec in results.items():
         rec["unit"] = _UNITS[key]
         if key in _NOTES:
             rec["note"] = _NOTES[key]
+        _add_verdict(rec, n_run=n_run, n_paper=None if key == "delta_tilde_law_a" else PAPER_FLOWS)
+    tense = [f"{k} (z = {r['z']:+.1f})" for k, r in results.items() if r.get("verdict") not in (None, "agree")]
+    if tense:
+        notes.append("rows outside two combined standard errors of the paper (its counting error over "
+                     f"{PAPER_FLOWS:,} flows, its rounding and this run's): " + ", ".join(tense))
+    dem_path = _dem_through_pipeline(notes, segmentation)
 
     # 4: arches -----------------------------------------------------------------------------------
     t0 = time.perf_counter()
@@ -371,7 +382,8 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
                 "censored flows": int(sim.n_censored), **{f"time {k} (s)": round(v, 1) for k, v in timings.items()}}
     if arch_summary:
         settings.update(arch_summary)
-    record = {**results, "prediction_check": checks, "backflow": backflow, "arches_vs_paper": arch_rows,
+    record = {**results, "prediction_check": checks, "backflow": backflow, "dem_sample_pipeline": dem_path,
+              "arches_vs_paper": arch_rows,
               "arches_screen": arch_screen,
               "event_definition": {**segmentation.as_dict(), "name": segmentation.name},
               "_meta": {"seed": seed, "flows": flows, "quick": quick, "preset": PRESET,
@@ -380,9 +392,62 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     write_report(out / "report.html", title="hopperflow: reproduction of Hathcock et al.", results=results,
                  figures=figures, params={k: v for k, v in params.to_dict().items() if k != "psi"} | {
                      "psi": params.psi, "delta_tilde": params.delta_tilde}, seed=seed, settings=settings, notes=notes,
-                 arch_comparison=arch_rows, arch_screen=arch_screen)
+                 arch_comparison=arch_rows, arch_screen=arch_screen, dem_pipeline=dem_path)
     timings["report"] = time.perf_counter() - t0
     return ReproduceResult(out=out, results=results, timings=timings)
+
+
+def _add_verdict(rec: dict, *, n_run: int, n_paper: int | None) -> None:
+    """Put the row's z-score against the paper and its verdict into ``rec`` (nothing without both)."""
+    from .verdict import compare_with_paper
+
+    ref = rec.get("paper_consistent", rec.get("paper"))
+    ci = rec.get("ci") or [None, None]
+    if ref is None or rec.get("this_run") is None or None in ci:
+        return
+    v = compare_with_paper(rec["this_run"], ci, ref, n_run=n_run, n_paper=n_paper)
+    rec.update(reference=v.reference, z=v.z, verdict=v.verdict,
+               se={"this_run": v.se_run, "paper_counting": None if math.isnan(v.se_paper) else v.se_paper,
+                   "paper_rounding": v.se_printed},
+               paper_flows=n_paper)
+
+
+def _dem_through_pipeline(notes: list, segmentation) -> dict | None:
+    """The shipped virtual-hopper sample through the laboratory's path (``analyze`` -> ``stats``):
+    its flows, clogs and pauses against the engine's own outcome, and the four-state fit with its
+    goodness of fit."""
+    try:
+        from .dem.sample import load_dem_sample
+
+        sample = load_dem_sample()
+    except (FileNotFoundError, OSError, ImportError, KeyError) as exc:
+        notes.append(f"virtual-hopper sample not analysed: not in the package ({type(exc).__name__})")
+        return None
+    from .dem.labels import label_stops
+    from .pipeline.analyze import analyze_mass
+    from .pipeline.stats import flow_statistics
+
+    ev = analyze_mass(sample["mass"], segmentation=segmentation, source="sample_mass.parquet",
+                      outlet_width=sample["meta"].get("outlet_width_dL")).events
+    st = flow_statistics(ev, by=None, segmentation=segmentation)
+    st = st[0] if isinstance(st, list) else st
+    d = st.as_dict()
+    lab = label_stops(sample["snapshots"], sample["mass"], segmentation).groupby("event_id").first()
+    flows = sample["flows"]
+    out = {"n_flows": d["n_flows"], "n_complete": d["n_complete"], "n_censored": d["n_censored"],
+           "pauses": int((ev["kind"] == "pause").sum()),
+           "engine_clogs": int((flows["status"] == "clog").sum()),
+           "label_stops_pauses": int((lab["outcome"] == "pause").sum()),
+           "label_stops_clogs": int((lab["outcome"] == "clog").sum()),
+           "parameters": d["parameters"],
+           "pause_count_pvalue": d["comparison"]["pause_count"]["pvalue"],
+           "clog_time_ks_pvalue": d["comparison"]["clog_time"]["pvalue"],
+           "mass_ks_pvalue": d["comparison"]["mass"]["pvalue"]}
+    if out["n_complete"] != out["engine_clogs"] or out["pauses"] != out["label_stops_pauses"]:
+        notes.append(f"virtual-hopper sample through analyze -> stats: {out['n_complete']} complete flows against the "
+                     f"engine's {out['engine_clogs']} clogs, {out['pauses']} pauses against label_stops' "
+                     f"{out['label_stops_pauses']} (docs/dem.md)")
+    return out
 
 
 def _paused_flow(events: pd.DataFrame) -> int:
