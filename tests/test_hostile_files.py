@@ -21,7 +21,7 @@ import pytest
 
 from hopperflow.cli import main
 from hopperflow.errors import HopperflowError
-from hopperflow.io._hdf5 import PickledValue, literal_pickle
+from hopperflow.io._pickle import PickledValue, literal_pickle
 from hopperflow.io.mass import read_mass
 from hopperflow.io.series import SeriesWriter, open_series
 from hopperflow.io.snapshots import read_snapshots
@@ -535,7 +535,8 @@ def test_declared_rows_beyond_the_file_are_refused_before_reading(layout, tmp_pa
 def test_datasets_each_under_the_cap_are_refused_together(tmp_path):
     """Six datasets each declaring a fifth of what a small file may declare: any one of them
     reads, the six together (what the snapshot reader reads) are refused before any is read."""
-    from hopperflow.io._hdf5 import _FLOOR, open_h5, table_node
+    from hopperflow.io._budget import _FLOOR
+    from hopperflow.io._hdf5 import open_h5, table_node
 
     rows = _FLOOR // 8 // 5
     path = tmp_path / "six.h5"
@@ -555,7 +556,7 @@ def test_datasets_each_under_the_cap_are_refused_together(tmp_path):
 def test_nodes_each_under_the_cap_are_refused_together(tmp_path):
     """A trackpy-style store of two frame nodes, each declaring a little over half of what the
     file may: the first is read, the second is refused before it is, naming its node."""
-    from hopperflow.io._hdf5 import _FLOOR
+    from hopperflow.io._budget import _FLOOR
 
     rows = int(0.55 * _FLOOR) // 8 // 5
     path = tmp_path / "frames.h5"
@@ -572,7 +573,7 @@ def test_a_read_beyond_the_memory_is_refused(tmp_path):
     """Columns the file may declare (230 MB, under its cap) but the memory cannot take: with 200 MB
     of address space left, the reader refuses them from their declared size instead of running
     into a MemoryError or the OOM killer."""
-    from hopperflow.io._hdf5 import _FLOOR
+    from hopperflow.io._budget import _FLOOR
 
     rows = _FLOOR // 8 // 7
     path = tmp_path / "wide.h5"

@@ -164,7 +164,8 @@ class SeriesFile:
         unpickled; a pickled attribute is refused)."""
         import h5py
 
-        from ._hdf5 import _Budget, _get, _Where, attr_value
+        from ._budget import _Budget
+        from ._hdf5 import _get, _Where, attr_value
 
         h = self._h5
         where = self._where = _Where(str(self.path), "/", _Budget(self.path))
