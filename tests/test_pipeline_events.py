@@ -87,7 +87,7 @@ def test_recording_without_flow_id_is_cut_into_flows():
     # the same cut from given start frames, and no cut when asked not to
     given = analyze_tracks(tr, rec.meta, starts={0: [rec.starts[0], rec.starts[0] + 1200]}).events
     pd.testing.assert_frame_equal(given, ev, atol=1e-9)
-    with pytest.warns(PipelineWarning, match=rf"flow 0: grains flow again from frame {rec.starts[0] + 1200}"):
+    with pytest.warns(PipelineWarning, match=rf"flow 0: after its clog .*grains flow again from t = .*, frame {rec.starts[0] + 1200}\)"):
         assert analyze_tracks(tr, rec.meta, split=False).events["flow_id"].nunique() == 1
 
 

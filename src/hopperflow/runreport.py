@@ -37,6 +37,9 @@ class PipelineReport:
         first class is kept), ``flows_without_start`` (no motion found; the first frame is used).
     notes : list of str
         Other messages, in order.
+    truncated : dict
+        ``flow_id -> message`` for every analysed flow whose series goes on after its clog: the
+        segmentation leaves that part out (a recording that holds several flows, not cut).
     """
 
     source: str = "tracks"
@@ -47,6 +50,7 @@ class PipelineReport:
         "entered_beyond": 0, "relinked": 0, "gaps_interpolated": 0, "missing_frames": 0,
         "class_changes": 0, "flows_without_start": 0})
     notes: list = field(default_factory=list)
+    truncated: dict = field(default_factory=dict)
 
     @property
     def n_flows(self) -> int:
@@ -66,6 +70,11 @@ class PipelineReport:
         if warn:
             warnings.warn(message, PipelineWarning, stacklevel=3)
 
+    def truncate(self, flow_id, message: str) -> None:
+        """Record (and warn) that the series of ``flow_id`` goes on after its clog, unanalysed."""
+        self.truncated[flow_id] = message
+        self.note(message, warn=True)
+
     def count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + int(n)
 
@@ -74,6 +83,7 @@ class PipelineReport:
         self.n_rows += other.n_rows
         self.flows_analysed.extend(other.flows_analysed)
         self.skipped.update(other.skipped)
+        self.truncated.update(other.truncated)
         for k, v in other.counters.items():
             self.count(k, v)
         self.notes.extend(other.notes)
@@ -87,6 +97,8 @@ class PipelineReport:
             "n_flows_analysed": len(self.flows_analysed),
             "n_flows_skipped": len(self.skipped),
             "skipped": {str(k): v for k, v in self.skipped.items()},
+            "n_flows_truncated": len(self.truncated),
+            "truncated": {str(k): v for k, v in self.truncated.items()},
             "counters": dict(self.counters),
             "notes": list(self.notes),
         }

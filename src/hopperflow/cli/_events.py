@@ -21,17 +21,34 @@ __all__ = ["segmentation_options", "event_options", "EVENT_CHOICES"]
 EVENT_CHOICES = ("segments", "thresholds")
 
 
-def _segmentation_opts(func, *, thresholds: bool):
+class _FloatOrAuto(click.ParamType):
+    """A number, or ``auto`` (derived from the data's flow-rate scale)."""
+
+    name = "FLOAT|auto"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, float) or value == "auto":
+            return value
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is neither a number nor 'auto'", param, ctx)
+
+
+def _segmentation_opts(func, *, thresholds: bool, auto: bool = False):
     tail = "; with --events thresholds: 0" if thresholds else ""
     quiet_tail = "; with --events thresholds: no limit" if thresholds else ""
+    kind = _FloatOrAuto() if auto else float
+    auto_w = "; auto: a tenth of the data's steady flow rate" if auto else ""
+    auto_m = "; auto: half a grain of the data" if auto else ""
     opts = [
         click.option("--fps", type=float, default=None, help=f"Frame rate of the mass series, 1/s (default {DEFAULT_FPS:g})."),
-        click.option("--w-zero", type=float, default=None,
-                     help=f"Zero-flow threshold on the five-frame flow rate W, m_L/s (default {DEFAULT_W_ZERO:g})."),
+        click.option("--w-zero", type=kind, default=None,
+                     help=f"Zero-flow threshold on the five-frame flow rate W, m_L/s (default {DEFAULT_W_ZERO:g}{auto_w})."),
         click.option("--min-pause", type=float, default=None,
                      help=f"Shortest pause, s (default {DEFAULT_MIN_PAUSE:g}{tail})."),
-        click.option("--min-flow-mass", type=float, default=None,
-                     help=f"Mass a restart must pass to end a zero-flow interval, m_L (default {DEFAULT_MIN_FLOW_MASS:g})."),
+        click.option("--min-flow-mass", type=kind, default=None,
+                     help=f"Mass a restart must pass to end a zero-flow interval, m_L (default {DEFAULT_MIN_FLOW_MASS:g}{auto_m})."),
         click.option("--end-quiet", type=float, default=None,
                      help=f"A flow is over once no grain passes for this long, s (default {DEFAULT_END_QUIET:g}{quiet_tail})."),
         click.option("--quiet-mass", type=float, default=None,
@@ -48,18 +65,28 @@ def _segmentation(fps, w_zero, min_pause, min_flow_mass, end_quiet, quiet_mass=N
     return Segmentation(**given)
 
 
-def segmentation_options(func):
+def segmentation_options(func=None, *, auto: bool = False):
     """Add the segmentation options; the command gets ``segmentation`` (a Segmentation) and
-    ``segmentation_given`` (True when any option was given on the command line)."""
+    ``segmentation_given`` (True when any option was given on the command line).  With ``auto``,
+    ``--w-zero`` and ``--min-flow-mass`` also take ``auto`` and the command gets ``auto_fields``,
+    the fields to derive from the data (their value in ``segmentation`` is then the default)."""
+    if func is None:
+        return functools.partial(segmentation_options, auto=auto)
 
     @functools.wraps(func)
     def wrapper(*args, fps=None, w_zero=None, min_pause=None, min_flow_mass=None, end_quiet=None, quiet_mass=None,
                 **kwargs):
         given = any(v is not None for v in (fps, w_zero, min_pause, min_flow_mass, end_quiet, quiet_mass))
+        fields = tuple(k for k, v in (("w_zero", w_zero), ("min_flow_mass", min_flow_mass)) if v == "auto")
+        if "w_zero" in fields:
+            w_zero = None
+        if "min_flow_mass" in fields:
+            min_flow_mass = None
+        extra = {"auto_fields": fields} if auto else {}
         return func(*args, segmentation=_segmentation(fps, w_zero, min_pause, min_flow_mass, end_quiet, quiet_mass),
-                    segmentation_given=given, **kwargs)
+                    segmentation_given=given, **extra, **kwargs)
 
-    return _segmentation_opts(wrapper, thresholds=False)
+    return _segmentation_opts(wrapper, thresholds=False, auto=auto)
 
 
 def event_options(func):

@@ -56,9 +56,10 @@ def _is_mass_series(path, key) -> bool:
 
 @click.command("analyze")
 @click.argument("tracks", type=click.Path(dir_okay=False))
-@segmentation_options
+@segmentation_options(auto=True)
 @click.option("--outlet-center", type=(float, float), default=None, help="Outlet centre X Y, track units (tracks input).")
-@click.option("--outlet-width", type=float, default=None, help="Outlet width D, track units (tracks input).")
+@click.option("--outlet-width", type=float, default=None,
+              help="Outlet width D: track units for tracks; d_L for a mass series (recorded in the event table).")
 @click.option("--out", "out", type=click.Path(dir_okay=False), required=True, help="Event table (.parquet or .csv).")
 @click.option("--mass-out", type=click.Path(dir_okay=False), default=None, help="Mass series flow_id, frame, t, mass.")
 @click.option("--y-up", is_flag=True, help="y grows upwards (default: image coordinates, y down).")
@@ -74,19 +75,24 @@ def _is_mass_series(path, key) -> bool:
 @click.option("--split/--no-split", default=None,
               help="Cut each recording (flow_id, or the whole file without it) into flows at 5 s quiet periods "
                    "or at the --starts frames (default: split when there is no flow_id column).")
-@click.option("--strict", is_flag=True, help="Stop at the first bad row instead of skipping its flow.")
+@click.option("--strict", is_flag=True, help="Stop at the first bad row, or at motion after a clog, instead of "
+                                             "skipping the flow or leaving that part out.")
 @click.option("--json", "as_json", is_flag=True, help="Print the run report as JSON.")
 @click.option("--progress/--no-progress", default=True, help="Progress bar on chunked reads.")
-def analyze(tracks, segmentation, segmentation_given, outlet_center, outlet_width, out, mass_out, y_up, pixel_scale,
-            diameters, starts, key, chunk_rows, by, split, strict, as_json, progress):
+def analyze(tracks, segmentation, segmentation_given, auto_fields, outlet_center, outlet_width, out, mass_out, y_up,
+            pixel_scale, diameters, starts, key, chunk_rows, by, split, strict, as_json, progress):
     """Tracked grains -> ejected mass M(t) -> flows, pauses and clogs (event table).
 
     TRACKS is a trackpy table (frame, particle, x, y, diameter or size class), or an already
     reduced mass series (flow_id, frame, t, mass; recognised by its columns), which is cut at each
     flow's start by the tracks' rule (first motion, or --starts) and segmented.
 
-    Exit status: 0 when every flow was analysed, 3 when the events were written but some flows
-    were skipped (the reasons are printed; --strict makes the first one an error), 2 for bad input.
+    --w-zero auto and --min-flow-mass auto derive the thresholds from the data's own flow-rate
+    scale (a tenth of its steady rate; half a grain); the values are recorded in the event table.
+
+    Exit status: 0 when every flow was analysed whole, 3 when the events were written but some
+    flows were skipped or a series goes on after its clog without --split (the reasons are
+    printed; --strict makes the first one an error), 2 for bad input.
     """
     from ..errors import ParameterError
     from ..io.events import write_events
@@ -105,7 +111,8 @@ def analyze(tracks, segmentation, segmentation_given, outlet_center, outlet_widt
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", PipelineWarning)
             res = analyze_mass(mass, segmentation=segmentation, starts=_read_starts(starts) if starts else None,
-                               split=bool(split), source=str(tracks))
+                               split=bool(split), source=str(tracks), auto=auto_fields, strict=strict,
+                               outlet_width=outlet_width)
         for w in caught:
             if issubclass(w.category, PipelineWarning):
                 click.echo(f"warning: {w.message}", err=True)
@@ -114,15 +121,21 @@ def analyze(tracks, segmentation, segmentation_given, outlet_center, outlet_widt
         if mass_out is not None:
             write_mass(res.mass, mass_out)
         n_flows = int(ev["flow_id"].nunique()) if len(ev) else 0
+        applied = _events_definition(ev, segmentation)
         if as_json:
             echo_json({"input": "mass series", "n_flows_analysed": n_flows, "n_flows_skipped": len(res.report.skipped),
-                       "skipped": {str(k): v for k, v in res.report.skipped.items()}, "events": len(ev),
-                       "event_definition": {**segmentation.as_dict(), "name": segmentation.name}})
+                       "skipped": {str(k): v for k, v in res.report.skipped.items()},
+                       "n_flows_truncated": len(res.report.truncated),
+                       "truncated": {str(k): v for k, v in res.report.truncated.items()}, "events": len(ev),
+                       "outlet_width_dl": outlet_width, "flow_scale": _scale_json(res.scale),
+                       "event_definition": {**applied.as_dict(), "name": applied.name}})
         else:
             echo_table([("input", "mass series", ""), ("flows analysed", n_flows, ""),
-                        ("flows skipped", len(res.report.skipped), ""), ("events", len(ev), "rows")])
+                        ("flows skipped", len(res.report.skipped), ""), ("events", len(ev), "rows"),
+                        ("outlet width", outlet_width, "d_L")]
+                       + ([("steady rate", round(res.scale.rate, 4), "m_L/s")] if res.scale is not None else []))
             click.echo(f"events written to {out}" + (f", mass series to {mass_out}" if mass_out else ""))
-        return _skipped_status(len(res.report.skipped))
+        return _skipped_status(len(res.report.skipped), len(res.report.truncated))
     if outlet_center is None or outlet_width is None:
         raise ParameterError("options --outlet-center X Y and --outlet-width D are required for a tracks table")
 
@@ -137,7 +150,7 @@ def analyze(tracks, segmentation, segmentation_given, outlet_center, outlet_widt
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", PipelineWarning)
         res = analyze_tracks(tracks, meta, starts=start_map, key=key, chunk_rows=chunk_rows, by=by,
-                             segmentation=segmentation,
+                             segmentation=segmentation, auto=auto_fields,
                              keep_mass=mass_out is not None, on_error="raise" if strict else "skip",
                              progress=progress and chunk_rows is not None, split=split)
     for w in caught:
@@ -147,7 +160,9 @@ def analyze(tracks, segmentation, segmentation_given, outlet_center, outlet_widt
     if mass_out is not None:
         write_mass(res.mass, mass_out)
     rep = res.report.as_dict()
-    rep["event_definition"] = {**segmentation.as_dict(), "name": segmentation.name}
+    applied = _events_definition(res.events, segmentation)
+    rep["event_definition"] = {**applied.as_dict(), "name": applied.name}
+    rep["flow_scale"] = _scale_json(res.scale)
     if as_json:
         echo_json(rep)
     else:
@@ -155,19 +170,36 @@ def analyze(tracks, segmentation, segmentation_given, outlet_center, outlet_widt
                     ("events", len(res.events), "rows"), ("outlet width", meta.outlet_width_dl, "d_L")]
                    + [(k.replace("_", " "), v, "") for k, v in rep["counters"].items() if v])
         click.echo(f"events written to {out}" + (f", mass series to {mass_out}" if mass_out else ""))
-    return _skipped_status(rep["n_flows_skipped"])
+    return _skipped_status(rep["n_flows_skipped"], rep["n_flows_truncated"])
 
 
-#: Exit status of ``analyze`` when it finished but skipped flows (bad rows, no motion).
+#: Exit status of ``analyze`` when it finished but skipped flows (bad rows, no motion) or left out
+#: the part of a series after its clog.
 EXIT_SKIPPED = 3
 
 
-def _skipped_status(n_skipped: int) -> int:
+def _events_definition(ev, fallback):
+    """The definition the event table records (with ``auto`` values resolved)."""
+    from ..events import event_definition
+
+    return event_definition(ev) or fallback
+
+
+def _scale_json(scale):
+    if scale is None:
+        return None
+    return {"rate_mL_per_s": scale.rate, "grains_per_s": scale.grains_per_second, "grain_mass_mL": scale.grain_mass,
+            "grain_mass_measured": scale.grain_mass_measured}
+
+
+def _skipped_status(n_skipped: int, n_truncated: int = 0) -> int:
     if n_skipped:
         click.echo(f"note: {n_skipped} flow(s) skipped (reasons above); exit status {EXIT_SKIPPED}. "
                    "--strict stops at the first instead", err=True)
-        return EXIT_SKIPPED
-    return 0
+    if n_truncated:
+        click.echo(f"note: {n_truncated} flow(s) go on after their clog, not analysed (above); exit status "
+                   f"{EXIT_SKIPPED}. --split cuts the recordings into flows, --strict makes it an error", err=True)
+    return EXIT_SKIPPED if n_skipped or n_truncated else 0
 
 
 def _read_event_tables(paths, segmentation, segmentation_given):

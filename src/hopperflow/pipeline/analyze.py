@@ -43,6 +43,11 @@ class Analysis:
     report : PipelineReport
         What was analysed, skipped and repaired.
     meta : TrackMetadata
+    settings : dict
+        The event definition as applied (``event_definition``, ``auto`` values resolved) and the
+        start tolerance.
+    scale : FlowScale or None
+        The data's own flow-rate scale (:func:`hopperflow.pipeline.scale.flow_scale`).
     """
 
     events: pd.DataFrame
@@ -50,6 +55,23 @@ class Analysis:
     report: PipelineReport
     meta: TrackMetadata
     settings: dict = field(default_factory=dict)
+    scale: object = None
+
+
+def _fit_thresholds(mass, definition, auto, report, source):
+    """Measure the series' flow-rate scale; resolve the ``auto`` fields from it and warn about the
+    thresholds that do not fit it.  Returns the definition as applied and the scale."""
+    from .scale import auto_thresholds, flow_scale, threshold_warnings
+
+    scale = flow_scale(mass, definition.fps, quiet_mass=definition.quiet_mass)
+    if auto:
+        values = auto_thresholds(scale, auto)
+        definition = definition.replace(**values)
+        report.note(f"{source}: thresholds from the data's {scale.describe()}: "
+                    + ", ".join(f"{k} = {v:g}" for k, v in values.items()))
+    for line in threshold_warnings(scale, definition, mass):
+        report.note(f"{source}: {line}", warn=True)
+    return definition, scale
 
 
 def first_motion(mass, fps: float, *, w_zero: float = _events.DEFAULT_W_ZERO, tol: float = DEFAULT_START_TOL,
@@ -340,8 +362,8 @@ def mass_to_events(mass: pd.DataFrame, *, segmentation=None, fps: float | None =
 
 
 def analyze_mass(mass: pd.DataFrame, *, segmentation=None, starts: dict | None = None, split: bool = False,
-                 start_tol: float = DEFAULT_START_TOL, outlet_width: float | None = None,
-                 source: str = "mass") -> Analysis:
+                 start_tol: float = DEFAULT_START_TOL, outlet_width: float | None = None, auto=(),
+                 strict: bool = False, source: str = "mass") -> Analysis:
     """An already-reduced mass series -> start of each flow -> events (the tracks' start rule).
 
     A laboratory mass series may begin before the flow does (the quiet lead between the trigger
@@ -366,13 +388,20 @@ def analyze_mass(mass: pd.DataFrame, *, segmentation=None, starts: dict | None =
         Start-detection tolerance, m_L (:func:`first_motion`).
     outlet_width : float, optional
         D / d_L, stored as column ``outlet_width``.
+    auto : sequence of str
+        Fields of the segmentation (``"w_zero"``, ``"min_flow_mass"``) to derive from the data's
+        flow-rate scale (:mod:`hopperflow.pipeline.scale`); the values go into the definition.
+    strict : bool
+        Make motion after a flow's clog (data the segmentation would leave out) an error instead
+        of a warning.
     source : str
         Name of the series in messages.
 
     Returns
     -------
     Analysis
-        ``meta`` is None; ``mass`` is the trimmed series.
+        ``meta`` is None; ``mass`` is the trimmed series.  ``report.truncated`` names the flows
+        whose series moves again after their clog (not analysed; ``split=True`` keeps it).
 
     Examples
     --------
@@ -388,6 +417,9 @@ def analyze_mass(mass: pd.DataFrame, *, segmentation=None, starts: dict | None =
     report = PipelineReport(source=source)
     if len(mass):
         report.flows_analysed = sorted({_py(f) for f in pd.unique(mass["flow_id"])})
+        definition, scale = _fit_thresholds(mass, definition, tuple(auto), report, source)
+    else:
+        scale = None
     if split:
         trimmed = split_recordings(mass, starts=starts, segmentation=definition, tol=start_tol, report=report,
                                    source=source)
@@ -399,8 +431,11 @@ def analyze_mass(mass: pd.DataFrame, *, segmentation=None, starts: dict | None =
         reasons = "; ".join(list(report.skipped.values())[:3])
         raise _no_flow_error(source, reasons)
     ev = mass_to_events(trimmed, segmentation=definition, outlet_width=outlet_width, source=source)
-    settings = {**definition.settings(), "start_tol": start_tol, "event_definition": definition.as_dict()}
-    return Analysis(events=ev, mass=trimmed, report=report, meta=None, settings=settings)
+    if not split:
+        _warn_motion_after_clog(trimmed, ev, definition, tol=start_tol, report=report, source=source, strict=strict)
+    settings = {**definition.settings(), "start_tol": start_tol, "event_definition": definition.as_dict(),
+                "outlet_width_dl": outlet_width}
+    return Analysis(events=ev, mass=trimmed, report=report, meta=None, settings=settings, scale=scale)
 
 
 def _check_meta(meta):
@@ -415,7 +450,7 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
                    start_tol: float = DEFAULT_START_TOL,
                    link_distance: float | None = None, link_max_gap: int = 10, max_missing_frames: int = 5,
                    keep_mass: bool = True, on_error: str = "skip", progress: bool = False,
-                   split: bool | None = None) -> Analysis:
+                   split: bool | None = None, auto=()) -> Analysis:
     """The whole pipeline: tracks -> M(t) per flow -> start of each flow -> events.
 
     Parameters
@@ -453,6 +488,9 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
         Treat each ``flow_id`` (or the whole file, without that column) as a recording that may
         hold several flows and cut it (:func:`split_recordings`); new flow ids are 0, 1, 2, ...
         Default: split when the tracks have no ``flow_id`` column.
+    auto : sequence of str
+        Fields of the segmentation to derive from the data's flow-rate scale (as
+        :func:`analyze_mass`).  With ``on_error='raise'``, motion after a flow's clog is an error.
 
     Returns
     -------
@@ -517,6 +555,10 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
         raise ParameterError(f"parameter 'by' must be 'flow' or 'frame', got {by!r}")
     if split is None:
         split = not has_flow_id
+    scale = None
+    if len(mass):
+        definition, scale = _fit_thresholds(mass, definition, tuple(auto), report, source)
+        w_zero, end_quiet = definition.w_zero, definition.end_quiet
     if split:
         mass = split_recordings(mass, starts=starts, segmentation=definition, tol=start_tol, report=report,
                                 source=source)
@@ -529,21 +571,25 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
         raise _no_flow_error(source, reasons)
     ev = mass_to_events(mass, segmentation=definition, outlet_width=round(meta.outlet_width_dl, 4), source=source)
     if not split:
-        _warn_motion_after_clog(mass, ev, definition, tol=start_tol,
-                                report=report, source=source)
+        _warn_motion_after_clog(mass, ev, definition, tol=start_tol, report=report, source=source,
+                                strict=on_error == "raise")
     settings = {**definition.settings(), "start_tol": start_tol, "outlet_width_dl": meta.outlet_width_dl,
                 "event_definition": definition.as_dict()}
-    return Analysis(events=ev, mass=mass if keep_mass else None, report=report, meta=meta, settings=settings)
+    return Analysis(events=ev, mass=mass if keep_mass else None, report=report, meta=meta, settings=settings,
+                    scale=scale)
 
 
-def _warn_motion_after_clog(mass, ev, definition, *, tol, report, source):
-    """Warn about flows whose series moves again after the flow is over (an uncut recording)."""
-    fps, w_zero, end_quiet = definition.fps, definition.w_zero, definition.end_quiet
+def _warn_motion_after_clog(mass, ev, definition, *, tol, report, source, strict=False):
+    """Report the flows whose series moves again after the flow is over (an uncut recording): the
+    segmentation leaves that part out, and nothing is dropped without a word."""
+    fps, w_zero = definition.fps, definition.w_zero
     fid = mass["flow_id"].to_numpy()
     brk = np.flatnonzero(fid[1:] != fid[:-1]) + 1
     m = mass["mass"].to_numpy(float)
     starts = np.r_[0, brk]
     done = _events.over_frames(m, definition, offsets=np.r_[starts, len(fid)])
+    clog_at = _events.flow_ends(ev, kind="flow") if len(ev) else pd.Series(dtype=float)
+    t = mass["t"].to_numpy(float) if "t" in mass.columns else None
     for s, e, d in zip(starts, np.r_[brk, len(fid)], done):
         f = _py(fid[s])
         if d < 0:
@@ -552,10 +598,20 @@ def _warn_motion_after_clog(mass, ev, definition, *, tol, report, source):
         if over < e - 2:
             k = first_motion(m[s:e], fps, w_zero=w_zero, tol=tol, search_from=int(d) - 1)
             if k is not None:
-                frame = int(mass["frame"].iloc[s + k])
-                report.note(f"{source}: flow {f}: grains flow again from frame {frame}, after the flow was over "
-                            f"(no mass for {end_quiet:g} s); that motion is not analysed: cut the recording with "
-                            "split=True (--split) or give flow_id", warn=True)
+                tc = float(clog_at.get(f, (over - s) / fps))
+                c = min(e - 1, s + int(round(tc * fps)))
+                after_t = (e - 1 - c) / fps
+                after_m = float(m[e - 1] - m[c])
+                t_k = float(t[s + k] - t[s]) if t is not None else k / fps
+                msg = (f"{source}: flow {f}: after its clog at t = {tc:.3g} s the series goes on for {after_t:.3g} s "
+                       f"and passes {after_m:.4g} m_L more (grains flow again from t = {t_k:.3g} s, frame "
+                       f"{int(mass['frame'].iloc[s + k])}); that part is not analysed: --split (split=True) cuts "
+                       "the recording into its flows")
+                if strict:
+                    from ..errors import DataFileError
+
+                    raise DataFileError(msg)
+                report.truncate(f, msg)
 
 
 def _no_flow_error(source, reasons):
