@@ -303,6 +303,7 @@ def test_first_compilation_is_announced_before_the_progress_bar(monkeypatch, cap
         return real_run(*args, **kw)
 
     monkeypatch.setattr(langevin, "_run", slow_run)
+    monkeypatch.setattr(langevin, "COMPILE_NOTE_AFTER", 0.1)
     res = simulate(P, 20, seed=1, progress=True)
     err = capsys.readouterr().err
     assert langevin.COMPILE_NOTE in err
@@ -310,5 +311,6 @@ def test_first_compilation_is_announced_before_the_progress_bar(monkeypatch, cap
     assert calls[:2] == [True, False]  # both drivers warmed before the first chunk
     assert res.n_flows == 20
     monkeypatch.setattr(langevin, "_run", real_run)
+    monkeypatch.setattr(langevin, "COMPILE_NOTE_AFTER", 1.0)
     simulate(P, 20, seed=1, progress=True)  # compiled: no announcement
     assert langevin.COMPILE_NOTE not in capsys.readouterr().err

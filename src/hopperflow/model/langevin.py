@@ -316,16 +316,19 @@ def _run(gid0, n, keys, P, S, table, start, *, cap, fcap, parallel):
 
 #: Said when the first simulation after an install compiles the kernels (numba caches them after).
 COMPILE_NOTE = "compiling the simulator, once, about 40 s (later runs load it from the cache)"
+#: Seconds the one-frame warm-up may take before :data:`COMPILE_NOTE` is said: loading the kernels
+#: from numba's cache takes well under this, compiling them tens of seconds.
+COMPILE_NOTE_AFTER = 1.0
 
 
-def _compile_first(gid0, keys, P, S, table, start, *, fcap, after: float = 1.0):
+def _compile_first(gid0, keys, P, S, table, start, *, fcap, after: float | None = None):
     """Run one flow for one frame through each kernel a simulation calls (the parallel driver and
     the serial one that re-runs overflowing flows), saying so on stderr if that takes longer than
     ``after`` s: only a compilation does, numba's cache makes it instant on later runs."""
     import sys
     import threading
 
-    note = threading.Timer(after, lambda: print(COMPILE_NOTE, file=sys.stderr, flush=True))
+    note = threading.Timer(COMPILE_NOTE_AFTER if after is None else after, lambda: print(COMPILE_NOTE, file=sys.stderr, flush=True))
     note.daemon = True
     note.start()
     try:
