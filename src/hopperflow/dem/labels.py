@@ -76,7 +76,7 @@ def engine_events(mass: pd.DataFrame, segmentation: Segmentation | None = None) 
     """The event table of the engine's M(t), segmented as a laboratory's.
 
     Each record is cut at the flow's start by the pipeline's start rule (the first motion,
-    :func:`hopperflow.pipeline.analyze.trim_to_starts`): the record begins at the onset of the
+    :func:`hopperflow.pipeline.starts.trim_to_starts`): the record begins at the onset of the
     starting pulse, and the wait for the first grain is not a pause.  The engine ends a record when
     its own clog rule fires (no exit for ``protocol.complete_after``); the five-frame slope then
     lacks the last two frames of the quiet time.  The grains are at rest, so each record is extended
@@ -105,7 +105,7 @@ def engine_events(mass: pd.DataFrame, segmentation: Segmentation | None = None) 
     (['flow'], False, 20)
     """
     from ..events import segment, with_event_definition
-    from ..pipeline.analyze import trim_to_starts
+    from ..pipeline.starts import trim_to_starts
     from ..runreport import PipelineReport
 
     seg = Segmentation() if segmentation is None else segmentation

@@ -8,7 +8,8 @@ and :class:`PipelineReport`.
 """
 from __future__ import annotations
 
-from .analyze import Analysis, analyze_tracks, first_motion, mass_to_events, split_recordings, trim_to_starts
+from .analyze import Analysis, analyze_tracks, mass_to_events
+from .starts import first_motion, split_recordings, trim_to_starts
 from .mass import MassAccumulator, boundary_fraction, ejected_mass, ejected_mass_reference, lens_area
 from .meta import TrackMetadata
 from .report import PipelineReport, PipelineWarning

@@ -450,7 +450,7 @@ def threshold_sensitivity(mass: pd.DataFrame, segmentation=None, *, min_pause=No
     ----------
     mass : pandas.DataFrame
         Mass series ``flow_id, frame, t, mass``, each flow from its start (``analyze --mass-out``,
-        or :func:`hopperflow.pipeline.analyze.trim_to_starts`).
+        or :func:`hopperflow.pipeline.starts.trim_to_starts`).
     segmentation : Segmentation, optional
         The reference definition (default ``Segmentation()``); ``min_pause`` and
         ``min_flow_mass`` are varied one at a time from it.
