@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -181,3 +182,70 @@ def test_clog_time_along_the_law_approaches_the_large_outlet_form():
     assert np.all(np.abs(ratio[s.outlets >= 6.5] - 1) < 0.03)
     # <T> ~ tau_F / p at large outlets (pauses are short compared with the flows there)
     assert s.mean_clog_time[-1] == pytest.approx(s.tau_f[-1] / s.p[-1], rel=0.01)
+
+
+# ---- failures that say what to do (issue 22)
+
+def test_a_fit_stalled_from_its_first_start_is_retried_from_others():
+    # with the backstop, least squares from the heuristic start stalled for these targets
+    # ("cannot reproduce the targets (worst: tau_p off by 79%)"); the Psi = 1 fit is a start
+    # from which it converges
+    res = calibrate(0.02, 5.0, 0.3, 65.0, delta_tilde=0.0754, switching=10.0, psi="backstop",
+                    psi_params={"a": 1.0}, n=400, n_final=400)
+    assert all(abs(v) < 1e-6 for v in res.relative_deviation().values())
+
+
+def test_first_passage_failure_names_the_statistic_its_bound_and_the_option():
+    from hopperflow.errors import ConvergenceError
+
+    # a pause that lasts end_quiet is the clog: the mean of those kept stays near end_quiet / 2
+    with pytest.raises(ConvergenceError) as info:
+        calibrate(0.6, 0.8, 0.6, 70.0, delta_tilde=0.0754, end_quiet=1.0, n=300, n_final=300)
+    msg = str(info.value)
+    assert "\n" not in msg
+    m = re.search(r"cannot reach tau_p = 0.6 s .*nearest reachable value is tau_p = ([0-9.]+) s", msg)
+    assert m and float(m.group(1)) < 0.6, msg
+    assert "--end-quiet" in msg, msg
+    # the segmented calibration starts from the nearest point of a failed first-passage fit
+    assert isinstance(info.value.params, LangevinParams)
+
+
+def test_a_mean_pause_below_min_pause_is_refused_at_once():
+    with pytest.raises(ParameterError, match=r"cannot reach tau_p = 0.05 s.*just above tau_p = 0.1 s.*--min-pause"):
+        calibrate(0.6, 0.8, 0.05, 70.0, delta_tilde=0.0754, min_pause=0.1)
+
+
+@pytest.mark.parametrize("stat, too_high, kw, expected", [
+    ("p", False, {}, "p needs faster switching: try --switching 30"),
+    ("p", True, {}, "p needs slower switching: try --switching 3.33"),
+    ("p", True, {"clog_edge": True}, "stronger backstop (fewer pauses outlasting end_quiet): try --backstop 4"),
+    ("p", True, {"clog_edge": True, "psi": "constant"}, "try --backstop 1"),
+    ("tau_p", True, {}, "tau_p needs a stronger backstop: try --backstop 4"),
+    ("tau_p", False, {}, "tau_p needs a weaker backstop: try --backstop 0.25"),
+    ("tau_p", False, {"psi": "constant"}, "tau_p needs slower switching: try --switching 3.33"),
+    # pauses long against end_quiet: the segmentation keeps those that end in time
+    ("tau_p", False, {"target": 0.8, "end_quiet": 1.0}, "stronger backstop (fewer pauses outlasting end_quiet)"),
+    ("tau_p", False, {"target": 0.8, "end_quiet": 1.0, "method": "thresholds"}, "capped by end_quiet = 1 s"),
+    ("tau_f", False, {"method": "thresholds"}, "tau_f needs faster switching: try --switching 30"),
+    ("m_f", True, {}, "neither --switching nor --backstop moves"),
+])
+def test_option_hints_follow_the_measured_responses(stat, too_high, kw, expected):
+    from hopperflow.fit.calibrate import _option_hint
+
+    kw = {"psi": "backstop", "psi_params": {"a": 1.0}, **kw}
+    if kw["psi"] == "constant":
+        kw["psi_params"] = None
+    hint = _option_hint(stat, too_high, switching=10.0, **kw)
+    assert expected in hint and "\n" not in hint
+
+
+def test_cli_first_passage_failure_is_one_line(tmp_path, capsys):
+    from hopperflow.cli import main
+
+    out = tmp_path / "PARAMS.toml"
+    rc = main(["calibrate", "--events", "thresholds", "--p", "0.6", "--tau-f", "0.8", "--tau-p", "0.6", "--m-f", "70",
+               "--delta-tilde", "0.0754", "--end-quiet", "1", "--backstop", "0", "--n", "300", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and not out.exists()
+    assert err.count("\n") == 1 and err.startswith("error: calibration: the model cannot reach tau_p = 0.6 s"), err
+    assert "nearest reachable value is tau_p = " in err and "--end-quiet" in err, err

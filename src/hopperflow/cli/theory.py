@@ -5,7 +5,7 @@ from pathlib import Path
 
 import click
 
-from ..errors import DataFileError, ParameterError
+from ..errors import ConvergenceError, DataFileError, ParameterError
 from ._common import echo_json, echo_table
 from ._events import event_options
 from ._params import params_options
@@ -258,9 +258,17 @@ def calibrate_cmd(p, tau_f, tau_p, m_f, stats_path, delta_tilde, outlet, law_a, 
     start = None
     if hist is not None or delta_tilde is None:
         # the flow-rate histogram informs delta_tilde (and the switching speed with --switching 0)
-        fp = calibrate(p, tau_f, tau_p, m_f, delta_tilde=delta_tilde, errors=errors,
-                       switching=(None if switching == 0 else switching), histogram=hist, n=n, **psi)
-        start, delta_tilde, switching = fp.params, fp.delta_tilde, fp.switching
+        try:
+            fp = calibrate(p, tau_f, tau_p, m_f, delta_tilde=delta_tilde, errors=errors,
+                           switching=(None if switching == 0 else switching), histogram=hist, n=n, **psi)
+            start, delta_tilde, switching = fp.params, fp.delta_tilde, fp.switching
+        except ConvergenceError as exc:
+            # the first-passage fit only starts the segmented iteration, which decides what is
+            # reachable: its nearest point will do
+            start = getattr(exc, "params", None)
+            if start is None:
+                raise
+            delta_tilde, switching = start.delta_tilde, (start.r0 + start.r1) * tau_f
     res = calibrate_segmented(p, tau_f, tau_p, m_f, delta_tilde=delta_tilde, segmentation=definition, errors=errors,
                               switching=switching, start=start, n_flows=n_flows, seed=seed, **psi,
                               validation_flows=validation_flows)

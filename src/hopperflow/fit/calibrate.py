@@ -22,7 +22,7 @@ import numpy as np
 from scipy import optimize
 
 from .._validate import real
-from ..errors import ConvergenceError, ParameterError
+from ..errors import ConvergenceError, HopperflowError, ParameterError
 from ..model.first_passage import RESTART_FRACTION, first_passage
 from ..model.fokker_planck import quasi_stationary
 from ..model.params import LangevinParams
@@ -53,6 +53,152 @@ def count_errors(p: float, tau_f: float, tau_p: float, m_f: float, n_trajectorie
         "tau_p": tau_p / math.sqrt(n_pauses),
         "m_f": m_f / math.sqrt(n_flows),
     }
+
+
+_UNITS = {"p": "", "tau_f": " s", "tau_p": " s", "m_f": " m_L"}
+
+
+def _backstop_of(psi, psi_params) -> float | None:
+    """The ``--backstop`` value a Psi stands for: a of the family 'backstop', 0 for Psi = 1, None otherwise."""
+    if psi == "constant":
+        return 0.0
+    if psi == "backstop":
+        return float(dict(psi_params or {}).get("a", 0.0))
+    return None
+
+
+def _option_hint(stat: str, too_high: bool, *, switching: float, psi="backstop", psi_params=None,
+                 method: str = "segments", clog_edge: bool = False, target: float | None = None,
+                 end_quiet: float | None = None) -> str:
+    """Which command-line option moves a statistic the calibration cannot reach, and a value to try.
+
+    The rules are the measured responses of the model with the other parameters held (the
+    calibration adjusts those itself; ``docs/calibration.md``, "When calibrate fails"):
+
+    - a faster switching speed (r0 + r1) tau_F raises p, on the segmented simulator (the paper
+      preset, r1/(r0 + r1) held, switching 10/3, 10, 30: p = 0.52, 0.58, 0.67) as in the first
+      passage (0.52, 0.60, 0.67): in a pause the hidden mode can fall back to y = 0, which turns
+      the pause into a clog, and it does so more often the faster it switches;
+    - where p is too high although the iteration drove r1/(r0 + r1) towards 0 (``clog_edge``),
+      the clogs left are pauses that outlast ``end_quiet``; switching does not move that floor
+      (0.080 and 0.081 at switching 10/3 and 30) but a stronger backstop does (end_quiet 1 s,
+      tau_P 0.4 s: p = 0.080, 0.013, 0.006 at a = 0.25, 1, 4);
+    - a stronger backstop shortens pauses at a given additive noise (first passage, a = 0, 0.25,
+      1, 4: tau_P = 8.1, 2.3, 1.26, 0.72 s; segmented, end_quiet 5 s, a = 0, 0.25, 1, 4:
+      2.08, 1.70, 1.25, 0.82 s, p = 0.62, 0.60, 0.61 for a >= 0.25); a faster switching
+      shortens them a little (segmented, switching 10/3, 10, 30: 1.40, 1.34, 1.18 s); a pause
+      that lasts ``end_quiet`` is the clog, though, and where the target tau_P exceeds 0.4
+      end_quiet the segmented pauses kept are those that end in time: a stronger backstop then
+      lengthens them (end_quiet 1 s, a = 0.25, 1, 4: tau_P = 0.60, 0.70, 0.81 s), while the
+      first passage's stay below about end_quiet / 2 whatever the backstop (0.41-0.53 s for
+      a = 0.25-4, eps x 1/3-3), a cap no model option lifts;
+    - tau_F and m_F: on the segmented simulator neither option moves them by more than 2%
+      (x0 and tau0 set them at the given delta_tilde); in the first passage faster switching
+      lengthens flows (tau_F 0.71, 0.77, 0.83 s; m_F 64, 69, 75 m_L).
+
+    Parameters
+    ----------
+    stat : {'p', 'tau_f', 'tau_p', 'm_f'}
+        The statistic left furthest from its target.
+    too_high : bool
+        Whether the nearest reachable value lies above the target.
+    switching : float
+        (r0 + r1) tau_F of the calibration.
+    psi, psi_params
+        The calibration's Psi (``--backstop`` is the family 'backstop' with a = BACKSTOP).
+    method : {'segments', 'thresholds'}
+        The simulator's segmented events, or the first-passage threshold events.
+    clog_edge : bool
+        The iteration drove r1/(r0 + r1) towards 0 (r0 towards r0 + r1) with p still too high.
+    target : float, optional
+        The target of ``stat``.
+    end_quiet : float, optional
+        The event definition's end_quiet, s (None or inf: no such rule).
+
+    Returns
+    -------
+    str
+        E.g. ``"p needs slower switching: try --switching 3.33"``.
+
+    Examples
+    --------
+    >>> _option_hint("p", False, switching=10.0)
+    'p needs faster switching: try --switching 30'
+    >>> _option_hint("p", True, switching=10.0, psi_params={"a": 1.0}, clog_edge=True)
+    'p needs a stronger backstop (fewer pauses outlasting end_quiet): try --backstop 4'
+    """
+    a = _backstop_of(psi, psi_params)
+    faster = f"try --switching {3.0 * switching:.3g}"
+    slower = f"try --switching {switching / 3.0:.3g}"
+    stronger = "try --backstop 1" if not a else f"try --backstop {4.0 * a:.3g}"
+    if stat == "p":
+        if too_high and clog_edge:
+            return f"p needs a stronger backstop (fewer pauses outlasting end_quiet): {stronger}"
+        return f"p needs slower switching: {slower}" if too_high else f"p needs faster switching: {faster}"
+    if stat == "tau_p":
+        weaker = f"try --backstop {a / 4.0:.3g}" if a else None
+        censored = (end_quiet is not None and math.isfinite(end_quiet) and target is not None
+                    and target > 0.4 * end_quiet)
+        if censored and method == "thresholds" and not too_high:
+            return (f"tau_p is capped by end_quiet = {end_quiet:g} s (a pause that long is the clog) and no model "
+                    "option lifts the cap: a longer --end-quiet in analyze and stats does")
+        if censored and method == "segments":
+            # pauses this long against end_quiet: the segmentation keeps only those that end in
+            # time, and a stronger backstop ends more of them, so it lengthens the mean kept
+            if not too_high:
+                return f"tau_p needs a stronger backstop (fewer pauses outlasting end_quiet): {stronger}"
+            if weaker:
+                return f"tau_p needs a weaker backstop: {weaker}"
+            return f"tau_p needs faster switching: {faster}"
+        if too_high:
+            return f"tau_p needs a stronger backstop: {stronger}"
+        return f"tau_p needs a weaker backstop: {weaker}" if weaker else f"tau_p needs slower switching: {slower}"
+    if method == "thresholds":
+        return f"{stat} needs {'slower' if too_high else 'faster'} switching: {slower if too_high else faster}"
+    return (f"{stat} is set by x0 and tau0 at this delta_tilde, which neither --switching nor --backstop moves: "
+            "try another --outlet (or --delta-tilde), or more --flows")
+
+
+def _unreachable_message(targets: dict, nearest: dict, *, switching: float, psi="backstop", psi_params=None,
+                         definition: str, method: str = "segments", clog_edge: bool = False,
+                         end_quiet: float | None = None) -> str:
+    """The one-line failure of a calibration: the statistic left furthest off, its nearest
+    reachable value and the option that moves it (:func:`_option_hint`).
+
+    Parameters
+    ----------
+    targets, nearest : dict
+        The targets and the statistics of the point nearest to them (p, tau_f, tau_p, m_f).
+    switching, psi, psi_params, method, clog_edge, end_quiet
+        As :func:`_option_hint`.
+    definition : str
+        The name of the event definition the targets mean.
+
+    Returns
+    -------
+    str
+    """
+    worst = max(TARGET_KEYS, key=lambda k: abs(nearest[k] / targets[k] - 1.0))
+    others = ", ".join(f"{k} {nearest[k] / targets[k] - 1.0:+.1%}" for k in TARGET_KEYS if k != worst)
+    a = _backstop_of(psi, psi_params)
+    held = f"switching {switching:.3g}" + ("" if a is None else f", backstop {a:g}")
+    hint = _option_hint(worst, nearest[worst] > targets[worst], switching=switching, psi=psi, psi_params=psi_params,
+                        method=method, clog_edge=clog_edge, target=targets[worst], end_quiet=end_quiet)
+    return (f"calibration: the model cannot reach {worst} = {targets[worst]:.4g}{_UNITS[worst]} ({held}) under the "
+            f"{definition}: the nearest reachable value is {worst} = {nearest[worst]:.4g}{_UNITS[worst]} "
+            f"(the others then {others}); {hint}")
+
+
+def _switching_text(switching) -> str:
+    return "now fitted" if switching is None else f"now {switching:g}"
+
+
+class _FitFailed(ConvergenceError):
+    """The first-passage fit missed the targets; ``params`` is its nearest point (a usable start)."""
+
+    def __init__(self, message: str, params: LangevinParams | None):
+        super().__init__(message)
+        self.params = params
 
 
 @dataclass(frozen=True)
@@ -185,7 +331,9 @@ def calibrate(p: float, tau_f: float, tau_p: float, m_f: float, *, delta_tilde=N
     ParameterError
         For targets outside their domains or an ill-posed problem.
     ConvergenceError
-        When the least-squares fit does not reproduce the targets.
+        When the least-squares fit, from its own start and from a few others, does not reproduce
+        the targets: one line naming the statistic left furthest off, its nearest reachable value
+        and the option that moves it (``--switching`` or ``--backstop``, with a value to try).
 
     Examples
     --------
@@ -202,6 +350,10 @@ def calibrate(p: float, tau_f: float, tau_p: float, m_f: float, *, delta_tilde=N
     else:
         errors = {k: real(f"errors.{k}", errors[k], positive=True) if k in errors else 0.01 * targets[k]
                   for k in TARGET_KEYS}
+    if min_pause is not None and targets["tau_p"] <= min_pause:
+        raise ParameterError(f"calibration: the model cannot reach tau_p = {targets['tau_p']:.4g} s: every pause lasts "
+                             f"at least min_pause, so the nearest reachable value is just above tau_p = {min_pause:g} s; "
+                             "no model option moves it, a shorter --min-pause in analyze and stats does")
     hist = _check_histogram(histogram)
     fit_s = switching is None
     if fit_s and hist is None:
@@ -239,6 +391,8 @@ def calibrate(p: float, tau_f: float, tau_p: float, m_f: float, *, delta_tilde=N
         th0.append(math.log(dtg))
     th0 = np.array(th0)
 
+    model_psi = (psi, psi_params)  # the Psi=1 start of other_starts() swaps it for one fit
+
     def build(th, dt_value=None):
         x0, tau0, eps = np.exp(th[:3])
         q = 1.0 / (1.0 + math.exp(-th[3]))
@@ -249,7 +403,7 @@ def calibrate(p: float, tau_f: float, tau_p: float, m_f: float, *, delta_tilde=N
             s = switching / targets["tau_f"]
         dtl = math.exp(th[k]) if fit_dt else (delta_tilde if dt_value is None else dt_value)
         return LangevinParams.from_delta_tilde(x0=x0, tau0=tau0, delta_tilde=dtl, eps=eps, r0=(1 - q) * s,
-                                               r1=q * s, r10=r10, psi=psi, psi_params=psi_params)
+                                               r1=q * s, r10=r10, psi=model_psi[0], psi_params=model_psi[1])
 
     def thresholds(par):
         xs = 0.0 if xs_fixed is None else xs_fixed
@@ -269,7 +423,11 @@ def calibrate(p: float, tau_f: float, tau_p: float, m_f: float, *, delta_tilde=N
         try:
             par = build(th, dt_value)
             pred = predict(par, nn)
-        except ParameterError:
+        except HopperflowError:
+            # a point the first passage cannot solve (no clog reachable, too coarse a grid):
+            # a wall for the fit, not its end
+            pred = None
+        if pred is None or not np.all(np.isfinite(pred) & (pred > 0)):
             return np.full(4 + (0 if hist is None else hist[1].size), 1e3)
         res = np.log(pred / tgt) / rel_err
         if hist is None:
@@ -278,27 +436,84 @@ def calibrate(p: float, tau_f: float, tau_p: float, m_f: float, *, delta_tilde=N
         mu = q / max(q.sum(), 1e-300) * hist[1].sum()
         return np.concatenate([res, _deviance_residuals(hist[1], mu)])
 
-    with np.errstate(over="ignore"):
-        sol = optimize.least_squares(residuals, th0, method="trf", diff_step=1e-5, x_scale=1.0,
-                                     xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=200)
-    if not sol.success:
-        raise ConvergenceError(f"calibration: least squares did not converge ({sol.message})")
-    par = build(sol.x)
-    pred = predict(par, n_final)
-    dev = np.abs(pred / tgt - 1.0)
-    if hist is None and np.any(dev > max(0.01, 5 * rel_err.max())):
-        worst = TARGET_KEYS[int(np.argmax(dev))]
-        raise ConvergenceError(
-            f"calibration: the model cannot reproduce the targets (worst: {worst} off by {100 * dev.max():.2g}%); "
-            "try another 'switching' or 'delta_tilde'"
-        )
+    def solve(start, nfev=200):
+        with np.errstate(over="ignore"):
+            sol = optimize.least_squares(residuals, start, method="trf", diff_step=1e-5, x_scale=1.0,
+                                         xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=nfev)
+        try:
+            par = build(sol.x)
+            pred = predict(par, n_final)
+        except HopperflowError:
+            return sol, None, None, math.inf
+        if not np.all(np.isfinite(pred) & (pred > 0)):
+            return sol, None, None, math.inf
+        dev = float(np.max(np.abs(pred / tgt - 1.0)))
+        return sol, par, pred, dev
+
+    def other_starts():
+        # least squares from one start can stall in a flat corner (eps so small or so large that
+        # tau_P no longer responds); the same fit with Psi = 1, whose pauses respond smoothly to
+        # eps, lands next to the solution, and so may a start with another clog split
+        nonlocal model_psi
+        if psi != "constant":
+            model_psi = ("constant", {})
+            try:
+                plain = optimize.least_squares(residuals, th0, method="trf", diff_step=1e-5, x_scale=1.0,
+                                               xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=200)
+            finally:
+                model_psi = (psi, psi_params)
+            yield plain.x
+        for shift in ([0.0, 0.0, 0.0, -1.5], [0.0, 0.0, 2.0, 0.0]):
+            th = th0.copy()
+            th[:4] += shift
+            yield th
+
+    tol_dev = max(0.01, 5 * rel_err.max())
+
+    def good(t):
+        # with a histogram the statistics are one part of a joint fit: only its convergence counts
+        return t[0].success if hist is not None else t[3] <= tol_dev
+
+    tried = [solve(th0)]
+    starts = other_starts()
+    while not good(tried[-1]):
+        nxt = next(starts, None)
+        if nxt is None:
+            break
+        tried.append(solve(nxt))
+    if not good(tried[-1]):
+        sol, par, pred, dev = min(tried, key=lambda t: t[3])
+        if pred is None:
+            raise _FitFailed("calibration: the first-passage fit found no evaluable parameters from any start "
+                             f"({sol.message}); try another --switching ({_switching_text(switching)}), or "
+                             "another --outlet (or --delta-tilde)", None)
+        if dev <= tol_dev:
+            # only with a histogram: the statistics are met, the joint fit is not
+            free = "hold --switching at a value instead of 0" if fit_s else "try another --switching"
+            raise _FitFailed(f"calibration: the joint fit of the statistics and the flow-rate histogram did not "
+                             f"converge ({sol.message}); {free}, or fit without --histogram", par)
+        xs, xr = thresholds(par)
+        definition = (f"first-passage threshold events (x_stop {xs:g} m_L/s, x_restart {xr:.3g} m_L/s"
+                      + (f", min_pause {min_pause:g} s" if min_pause else "")
+                      + (f", end_quiet {end_quiet:g} s" if end_quiet is not None else "") + ")")
+        # a finite end_quiet makes pauses that outlast it clogs, a floor of p as r1/(r0 + r1) -> 0
+        edge = end_quiet is not None and pred[0] > targets["p"] and par.r1 < 0.1 * (par.r0 + par.r1)
+        raise _FitFailed(_unreachable_message(targets, dict(zip(TARGET_KEYS, map(float, pred))),
+                                              switching=(par.r0 + par.r1) * targets["tau_f"], psi=psi,
+                                              psi_params=psi_params, definition=definition, method="thresholds",
+                                              clog_edge=edge, end_quiet=end_quiet), par)
+    sol, par, pred, dev = tried[-1]
     # --- uncertainties: Gauss-Newton covariance + propagated delta_tilde error
     J = sol.jac
     JTJ = J.T @ J
     try:
         cov = np.linalg.inv(JTJ)
     except np.linalg.LinAlgError:
-        raise ConvergenceError("calibration: the Jacobian is singular; the parameters are not identifiable") from None
+        names = ["x0", "tau0", "eps", "r1/(r0 + r1)"] + (["switching"] if fit_s else []) + (["delta_tilde"] if fit_dt else [])
+        vanishing = names[int(np.argmax(np.abs(np.linalg.svd(JTJ)[2][-1])))]
+        raise _FitFailed(f"calibration: the targets are met but {vanishing} does not change them (singular "
+                         f"Jacobian), so it is not determined; try another --switching "
+                         f"({_switching_text(switching)}), or give --histogram", par) from None
     # propagate to physical parameters by finite differences of the transform
     def phys(th, dt_value=None):
         pp = build(th, dt_value)

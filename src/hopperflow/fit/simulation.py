@@ -30,6 +30,7 @@ __all__ = ["SimulationCalibration", "refine_by_simulation", "SegmentedCalibratio
 
 log = logging.getLogger(__name__)
 _NAMES = ("p", "tau_f", "tau_p", "m_f")
+_UNKNOWNS = ("x0", "tau0", "eps", "r0")
 
 
 @dataclass(frozen=True)
@@ -61,12 +62,72 @@ class SimulationCalibration:
     history: list = field(default_factory=list, repr=False)
 
 
+class _Inadmissible(ParameterError):
+    """A trial point of the iteration has r0 >= r0 + r1 (r1 would be negative)."""
+
+
 def _unpack(base: LangevinParams, u: np.ndarray, dtil: float, rsum: float) -> LangevinParams:
     x0, tau0, eps, r0 = np.exp(u)
     if r0 >= rsum:
-        raise ParameterError("calibration step left the admissible region (r0 >= r0 + r1)")
+        raise _Inadmissible("calibration step left the admissible region (r0 >= r0 + r1)")
     return base.replace(x0=float(x0), tau0=float(tau0), delta=float(dtil * x0**2 / tau0), eps=float(eps),
                         r0=float(r0), r1=float(rsum - r0))
+
+
+class _StepFailed(ConvergenceError):
+    """Every shortened trial step failed; ``reason`` is the last failure (inadmissible or no pause)."""
+
+    def __init__(self, message: str, reason: HopperflowError):
+        super().__init__(message)
+        self.reason = reason
+
+
+def _backtrack(evaluate, u: np.ndarray, step: np.ndarray, *, rsum: float | None = None, halvings: int = 6):
+    """Try ``u + step``, shortening the step until the trial point can be evaluated.
+
+    A quasi-Newton step is a linear extrapolation: next to the edge of the admissible region
+    (r0 -> r0 + r1) or of the region where pauses occur it overshoots, while a shorter step in the
+    same direction still improves.  A step that would take r0 to r0 + r1 or past is first cut, in
+    its r0 component only, to half the remaining way there (p may have hit its floor while x0,
+    tau0 and eps still have to move); a trial point that fails after that is retried with the
+    whole step halved, ``halvings`` times at most.
+
+    Parameters
+    ----------
+    evaluate : callable
+        ``evaluate(u_new)`` returns anything, or raises :class:`HopperflowError` where ``u_new``
+        cannot be evaluated (an inadmissible point, a simulation without pauses).
+    u, step : ndarray
+        The current point and the full step: log x0, log tau0, log eps, log r0.
+    rsum : float, optional
+        r0 + r1, held; without it the step is only halved.
+    halvings : int
+        Most halvings of the step (the shortest step tried is a ``2**-halvings`` part).
+
+    Returns
+    -------
+    step : ndarray
+        The step taken.
+    value
+        ``evaluate(u + step)``.
+
+    Raises
+    ------
+    _StepFailed
+        If every step down to the ``2**-halvings`` part fails; ``reason`` is the last failure.
+    """
+    step = np.array(step, dtype=float)
+    if rsum is not None and u[3] + step[3] >= math.log(rsum):
+        step[3] = math.log(0.5 * (math.exp(u[3]) + rsum)) - u[3]
+    last: HopperflowError | None = None
+    for _ in range(halvings + 1):
+        try:
+            return step, evaluate(u + step)
+        except HopperflowError as exc:
+            last = exc
+            step = step / 2
+    raise _StepFailed(f"calibration: every step, down to 1/{2 ** halvings} of the quasi-Newton step, failed ({last})",
+                      last)
 
 
 def _stats(params: LangevinParams, n_flows: int, seed, segment_kw: dict) -> tuple[np.ndarray, dict]:
@@ -143,13 +204,25 @@ def refine_by_simulation(params: LangevinParams, targets: dict, *, n_flows: int 
     s, vals = _stats(params, n_flows, seed, segment_kw)
     history = history_out if history_out is not None else []
     history.append({"params": params.to_dict(), **vals})
+    def evaluate(v):
+        return _stats(_unpack(params, v, dtil, rsum), n_flows, seed, segment_kw)
+
     def jacobian(u0, s0, h):
         jac = np.zeros((4, 4))
         for j in range(4):
             du = np.zeros(4)
             du[j] = h
-            sj, _ = _stats(_unpack(params, u0 + du, dtil, rsum), n_flows, seed, segment_kw)
-            jac[:, j] = (sj - s0) / h
+            try:
+                sj, _ = evaluate(u0 + du)
+            except HopperflowError:
+                # next to the edge (r0 -> r0 + r1, or pauses about to vanish) the forward
+                # difference falls outside; the backward one, and then shorter ones, lie inside
+                try:
+                    du, (sj, _) = _backtrack(evaluate, u0, -du, halvings=2)
+                except _StepFailed as exc:
+                    raise _StepFailed(f"calibration: no finite-difference step of log {_UNKNOWNS[j]} stays "
+                                      f"evaluable ({exc.reason})", exc.reason) from None
+            jac[:, j] = (sj - s0) / du[j]
         return jac
 
     def tol(v):
@@ -173,15 +246,8 @@ def refine_by_simulation(params: LangevinParams, targets: dict, *, n_flows: int 
             raise ConvergenceError("calibration: the simulated statistics do not depend on the parameters "
                                    "(singular Jacobian); pauses or clogs may be missing") from None
         step = np.clip(step, -0.7, 0.7)  # a trust region in log space
-        for _ in range(6):
-            try:
-                cand = _unpack(params, u + step, dtil, rsum)
-                s_new, vals_new = _stats(cand, n_flows, seed, segment_kw)
-                break
-            except HopperflowError:
-                step = step / 2
-        else:
-            raise ConvergenceError("calibration: every step left the region where pauses and clogs both occur")
+        step, (s_new, vals_new) = _backtrack(evaluate, u, step, rsum=rsum, halvings=6)
+        cand = _unpack(params, u + step, dtil, rsum)
         history.append({"params": cand.to_dict(), **vals_new})
         log.info("calibration iteration %d: %s", it, {k: round(vals_new[k], 4) for k in _NAMES})
         b_new = badness(s_new, vals_new)
@@ -284,18 +350,61 @@ class SegmentedCalibration:
         return self.params.to_toml(path, comments=lines)
 
 
-def _unreachable(exc: ConvergenceError, history: list, targets: dict, definition) -> ParameterError:
-    """One line naming the statistic the model cannot reach and the nearest reachable value."""
+def _nearest(history: list, targets: dict) -> tuple[dict, bool]:
+    """The evaluation that comes nearest: the one whose odd statistic is closest to its target
+    while the other three are within 2% (or 5%, 10%) of theirs; without such, the one with the
+    smallest largest deviation.  The flag says whether three statistics were met (the iteration
+    settled against a bound) or not.
+
+    At a bound of the model the iteration ends with three statistics met and the fourth at the
+    bound; the point with the smallest largest deviation is then often an earlier one with all
+    four off, whose value of the fourth is no bound at all.
+    """
+    def devs(h):
+        return sorted((abs(h[k] / targets[k] - 1.0) for k in _NAMES), reverse=True)
+
+    for band in (0.02, 0.05, 0.1):
+        met = [h for h in history if devs(h)[1] <= band]
+        if met:
+            return min(met, key=lambda h: devs(h)[0]), True
+    return min(history, key=lambda h: devs(h)[0]), False
+
+
+def _clog_edge(nearest: dict, targets: dict, reason) -> bool:
+    """Whether p stays too high where y = 0 has become rare (r1 < 5% of r0 + r1, or a step that
+    would take r0 to r0 + r1): the clogs left are pauses that outlast end_quiet."""
+    if isinstance(reason, _Inadmissible):
+        return True
+    par = nearest["params"]
+    return par["r1"] < 0.05 * (par["r0"] + par["r1"]) and nearest["p"] > targets["p"]
+
+
+def _unreachable(exc: HopperflowError, history: list, targets: dict, definition, *, switching: float, psi,
+                 psi_params) -> ParameterError:
+    """One line naming the statistic the model cannot reach, the nearest reachable value and the
+    option that moves it (:func:`hopperflow.fit.calibrate._option_hint`)."""
+    from .calibrate import _backstop_of, _unreachable_message
+
     if not history:
-        return ParameterError(f"calibration: {exc}")
-    best = min(history, key=lambda h: max(abs(h[k] / targets[k] - 1.0) for k in _NAMES))
-    worst = max(_NAMES, key=lambda k: abs(best[k] / targets[k] - 1.0))
-    units = {"p": "", "tau_f": " s", "tau_p": " s", "m_f": " m_L"}
-    others = ", ".join(f"{k} {best[k] / targets[k] - 1.0:+.1%}" for k in _NAMES if k != worst)
-    return ParameterError(
-        f"calibration: the model cannot reach {worst} = {targets[worst]:.4g}{units[worst]} with these "
-        f"constraints under the {definition.name}: the nearest reachable value is {worst} = "
-        f"{best[worst]:.4g}{units[worst]} (the others then {others})")
+        # the starting point itself has no pause in the segmented simulation: its pauses all
+        # outlast end_quiet or all end before min_pause, and which of the two is not known here
+        a = _backstop_of(psi, psi_params)
+        stronger = 1.0 if not a else 4.0 * a
+        weaker = f", a weaker one (try --backstop {a / 4.0:.3g}) lengthens them" if a else ""
+        return ParameterError(f"calibration: the model cannot reach tau_p = {targets['tau_p']:.4g} s from its "
+                              f"starting point under the {definition.name}: the nearest reachable value is no pause "
+                              f"at all ({exc}); tau_p needs pauses that end between min_pause and end_quiet: a "
+                              f"stronger backstop (try --backstop {stronger:g}) shortens them{weaker}")
+    best, settled = _nearest(history, targets)
+    reason = getattr(exc, "reason", exc)
+    msg = _unreachable_message(targets, best, switching=switching, psi=psi, psi_params=psi_params,
+                               definition=definition.name, method="segments",
+                               clog_edge=_clog_edge(best, targets, reason), end_quiet=definition.end_quiet)
+    if not settled and "--flows" not in msg:
+        # no evaluation met even three of the four: the iteration may have wandered rather than
+        # hit a bound, and a larger ensemble smooths the map it solves
+        msg += "; or more --flows (the iteration never met the other three within 10%)"
+    return ParameterError(msg)
 
 
 def calibrate_segmented(p: float, tau_f: float, tau_p: float, m_f: float, *, delta_tilde: float,
@@ -351,8 +460,11 @@ def calibrate_segmented(p: float, tau_f: float, tau_p: float, m_f: float, *, del
     Raises
     ------
     ParameterError
-        For targets outside their domains, or a target set the model cannot reach (the message
-        names the statistic and the nearest reachable value).
+        For targets outside their domains, or a target set the model cannot reach with this
+        ``switching`` and Psi: one line that names the statistic left furthest off, the nearest
+        value reached and the option that moves it, e.g. ``p needs slower switching: try
+        --switching 3.33`` (``--switching`` is ``switching``, ``--backstop A`` is
+        ``psi="backstop", psi_params={"a": A}``; the rules: :func:`hopperflow.fit.calibrate._option_hint`).
     """
     from ..model.predict import predict
     from ..segmentation import Segmentation
@@ -370,12 +482,20 @@ def calibrate_segmented(p: float, tau_f: float, tau_p: float, m_f: float, *, del
     if tgt["tau_p"] <= seg.min_pause:
         raise ParameterError(f"calibration: the model cannot reach tau_p = {tgt['tau_p']:.4g} s under the {seg.name}: "
                              f"every pause lasts at least min_pause, so the nearest reachable value is just above "
-                             f"tau_p = {seg.min_pause:g} s")
+                             f"tau_p = {seg.min_pause:g} s; no model option moves it, a shorter --min-pause in "
+                             f"analyze and stats does")
     delta_tilde = real("delta_tilde", delta_tilde, positive=True)
     switching = real("switching", switching, positive=True)
     if start is None:
-        start = calibrate(tgt["p"], tgt["tau_f"], tgt["tau_p"], tgt["m_f"], delta_tilde=delta_tilde,
-                          switching=switching, psi=psi, psi_params=psi_params).params
+        try:
+            start = calibrate(tgt["p"], tgt["tau_f"], tgt["tau_p"], tgt["m_f"], delta_tilde=delta_tilde,
+                              switching=switching, psi=psi, psi_params=psi_params).params
+        except ConvergenceError as exc:
+            # the first-passage fit is only a starting point (its events are another definition):
+            # its nearest point will do, the iteration on the simulator decides what is reachable
+            start = getattr(exc, "params", None)
+            if start is None:
+                raise
     elif psi != "constant" or psi_params:
         start = start.replace(psi=psi, psi_params=dict(psi_params or {}))
     history: list = []
@@ -383,10 +503,10 @@ def calibrate_segmented(p: float, tau_f: float, tau_p: float, m_f: float, *, del
         res = refine_by_simulation(start, tgt, n_flows=n_flows, seed=seed, validation_flows=200,
                                    max_iter=max_iter, rtol=rtol, segment_kw={"segmentation": seg},
                                    history_out=history)
-    except ConvergenceError as exc:
+    except (ConvergenceError, _Inadmissible) as exc:
         best = min(history, key=lambda h: max(abs(h[k] / tgt[k] - 1.0) for k in _NAMES)) if history else None
         if best is None or max(abs(best[k] / tgt[k] - 1.0) for k in _NAMES) > 0.02:
-            raise _unreachable(exc, history, tgt, seg) from None
+            raise _unreachable(exc, history, tgt, seg, switching=switching, psi=psi, psi_params=psi_params) from None
         # the iteration stalled near the targets (a discrete ensemble is not smooth at this scale):
         # take its best point; the independent validation below says how good it is
         res = SimulationCalibration(params=LangevinParams.from_dict(best["params"]), targets=tgt, achieved=best,
