@@ -132,8 +132,11 @@ def test_closed_chain_analyze_stats_calibrate_simulate_stats(capsys, tmp_path):
     capsys.readouterr()
     measured = _json(capsys, ["stats", str(ev_path), "--json"])
     (tmp_path / "stats.json").write_text(json.dumps(measured))
+    # the truth's structure (Psi = 1, its switching speed): the chain closes on the statistics alone
+    switching = (truth.r0 + truth.r1) * measured["groups"][0]["parameters"]["tau_f"]["estimate"]
     cal = _json(capsys, ["calibrate", "--from-stats", str(tmp_path / "stats.json"), "--delta-tilde",
-                         str(truth.delta_tilde), "--flows", "10000", "--validation-flows", "20000",
+                         str(truth.delta_tilde), "--backstop", "0", "--switching", f"{switching:.4f}",
+                         "--flows", "10000", "--validation-flows", "20000",
                          "--out", str(tmp_path / "cal.toml"), "--json"])
     assert cal["event_definition"]["kind"] == "segmented"
     assert main(["simulate", "--params", str(tmp_path / "cal.toml"), "--flows", "20000", "--seed", "99",

@@ -1,4 +1,5 @@
-"""The four-state fit corrected for the segmentation's detection limits (hopperflow.fit.detection).
+"""The four-state fit corrected for the segmentation's detection limits (hopperflow.fit.detection),
+with the observed process it rests on (hopperflow.model.observed).
 
 Tolerances are standard errors: the corrected estimates must recover the truth within 4 SE, the
 segmented (uncorrected) ones must be off by more than 4 SE where the derivation says they drift
@@ -14,9 +15,10 @@ import pytest
 import hopperflow as hf
 from hopperflow import FourStateModel, Segmentation, segment
 from hopperflow.errors import ParameterError, SchemaError
-from hopperflow.fit.detection import (CorrectedFourStateFit, fit_corrected, fourstate_mass_series, observed_process,
-                                      window_shift)
-from hopperflow.model.fourstate_fit import FourStateFit
+from hopperflow.fit.detection import CorrectedFourStateFit, fit_corrected
+from hopperflow.fit.fourstate import FourStateFit
+from hopperflow.model.observed import observed_process, window_shift
+from hopperflow.pipeline.synthetic import fourstate_mass_series
 
 TRUTH = FourStateModel(0.595, 0.77, 1.26, 69.4)  # the paper's D = 3.86 d_L values
 PARAMS = ("p", "tau_f", "tau_p", "m_f")
@@ -211,3 +213,24 @@ def test_langevin_restarts_are_not_four_state(langevin_series):
     c3 = FourStateModel.fit(ref, segmentation="recorded")
     for name in ("p", "tau_p"):
         assert abs(getattr(c1, name) - getattr(c3, name)) > 5 * c3.stderr[name], name
+
+
+def test_moved_names_work_at_their_old_paths_with_a_deprecation_warning():
+    # one home per role (issue 24): the observed process in model/, the estimators in fit/, the
+    # generator in pipeline/synthetic.py; the old paths are aliases for one release
+    import hopperflow.fit.detection as detection
+    import hopperflow.model.fourstate_fit as fourstate_fit
+    from hopperflow.fit import fourstate
+    from hopperflow.model import observed
+    from hopperflow.pipeline import synthetic
+
+    moved = [(detection, "window_shift", observed), (detection, "ObservedProcess", observed),
+             (detection, "observed_process", observed), (detection, "fourstate_mass_series", synthetic),
+             (fourstate_fit, "FourStateFit", fourstate), (fourstate_fit, "ClogTimeGoodnessOfFit", fourstate),
+             (fourstate_fit, "fit_fourstate", fourstate), (fourstate_fit, "clog_time_gof", fourstate)]
+    for old, name, new in moved:
+        with pytest.warns(DeprecationWarning, match=f"{name} moved to {new.__name__}.{name}"):
+            assert getattr(old, name) is getattr(new, name)
+    with pytest.raises(AttributeError):
+        detection.no_such_name
+    assert hf.FourStateFit is FourStateFit and hf.ClogTimeGoodnessOfFit is fourstate.ClogTimeGoodnessOfFit

@@ -9,7 +9,7 @@ import pytest
 
 from hopperflow import FourStateModel, Segmentation
 from hopperflow.cli import main
-from hopperflow.fit.detection import fourstate_mass_series
+from hopperflow.pipeline.synthetic import fourstate_mass_series
 from hopperflow.io.events import read_events, write_events
 from hopperflow.io.mass import write_mass
 from hopperflow.pipeline.analyze import analyze_mass, mass_to_events

@@ -10,7 +10,7 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 from .errors import ConvergenceError, DataFileError, HopperflowError, ParameterError, SchemaError
-from ._lazy import submodules
+from ._lazy import bind as _bind, submodules
 from .segmentation import Segmentation, Thresholds
 
 # Everything else is imported on first use (PEP 562), so that `import hopperflow` and the command
@@ -36,8 +36,8 @@ _LAZY = {
     "occupation_density": ".model.fokker_planck",
     "quasi_stationary": ".model.fokker_planck",
     "FourStateModel": ".model.fourstate",
-    "ClogTimeGoodnessOfFit": ".model.fourstate_fit",
-    "FourStateFit": ".model.fourstate_fit",
+    "ClogTimeGoodnessOfFit": ".fit.fourstate",
+    "FourStateFit": ".fit.fourstate",
     "LangevinResult": ".model.langevin",
     "simulate": ".model.langevin",
     "Prediction": ".model.predict",
@@ -66,8 +66,18 @@ _LAZY = {
     "synthetic_recording": ".pipeline",
 }
 
+# The public names: those imported above, then the table (each name is written once).
+__all__ = ["__version__", "HopperflowError", "ParameterError", "SchemaError", "DataFileError", "ConvergenceError",
+           "Segmentation", "Thresholds", *_LAZY]
+
 
 _submodule = submodules(__name__)
+
+# A model's convenience method that runs an estimator of a higher layer: the model names the role,
+# this root names the implementation, which is imported on the method's first call.  So
+# `hopperflow.model` imports nothing from `hopperflow.fit` (tests/test_import_graph.py), and
+# `FourStateModel.fit(events)` works wherever the class is imported from.
+_bind("FourStateModel.fit", "hopperflow.fit.detection:fit_events")
 
 
 def __getattr__(name: str):
@@ -85,60 +95,3 @@ def __dir__():
     return sorted(set(globals()) | set(_LAZY))
 
 
-__all__ = [
-    "__version__",
-    "HopperflowError",
-    "ParameterError",
-    "SchemaError",
-    "DataFileError",
-    "ConvergenceError",
-    "Segmentation",
-    "Thresholds",
-    "event_definition",
-    "EVENT_COLUMNS",
-    "validate_events",
-    "read_events",
-    "write_events",
-    "segment",
-    "flow_rate",
-    "summarize_events",
-    "read_mass",
-    "write_mass",
-    "read_tracks",
-    "open_series",
-    "simulate",
-    "LangevinResult",
-    "predict",
-    "Prediction",
-    "quasi_stationary",
-    "QSDResult",
-    "occupation_density",
-    "OccupationResult",
-    "first_passage",
-    "FirstPassageResult",
-    "effective_potential",
-    "barrier",
-    "TrackMetadata",
-    "analyze_tracks",
-    "flow_statistics",
-    "synthetic_recording",
-    "Outlet",
-    "ArchFinder",
-    "find_arch",
-    "find_arches",
-    "ArchDensityMap",
-    "compare_features",
-    "evaluate_classifiers",
-    "ClogPredictor",
-    "read_snapshots",
-    "DEMConfig",
-    "load_dem_config",
-    "load_dem_sample",
-    "run_dem",
-    "FourStateModel",
-    "FourStateFit",
-    "ClogTimeGoodnessOfFit",
-    "LangevinParams",
-    "load_preset",
-    "preset_names",
-]

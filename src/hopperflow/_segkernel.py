@@ -52,7 +52,8 @@ def seg_push(g, m, fps, w_zero, l_min, l_end, m_min, q_tol, o_start, o_len, o_ma
 
     The flow is over (the clog) at frame j inside a zero-flow run once no mass has passed for
     l_end frames: M has not risen above its value at the last passage c by more than q_tol
-    (m_L) in frames c+1..j, j - c >= l_end.  The clock runs on M itself, not on W, because that
+    (m_L) in frames c+1..j, j - c >= l_end; the value at c is raised to the highest M of the
+    four frames after c, where a passage that began at c completes.  The clock runs on M itself, not on W, because that
     is how a recording ends ("no grains fall through the outlet for five seconds"): W falls
     below w_zero only a few frames after the last grain, so a clock on W would find a recording
     stopped by the rule a few frames short of it.
@@ -65,6 +66,11 @@ def seg_push(g, m, fps, w_zero, l_min, l_end, m_min, q_tol, o_start, o_len, o_ma
         g[G_MC] = m
     elif m > g[G_MC] + q_tol:
         g[G_C] = j
+        g[G_MC] = m
+    elif m > g[G_MC] and j - g[G_C] <= 4:
+        # a passage completes within the five-frame window's span (a grain crossing the boundary
+        # over a few frames): its final level is the reference, or the jitter of the quiet level
+        # would reach the reference plus q_tol and start the clock again
         g[G_MC] = m
     if j < 4:
         return False

@@ -8,6 +8,22 @@ reward), so the mass of a flow segment is exponential with mean ``m_f``.
 
 The derivations (Laplace transforms, the negative-binomial mixture used for p_{T_N}, the stable
 forms of tau_+-, c) are in ``docs/fourstate.md``.
+
+The four-state code has one home per role:
+
+* models: this module, and what a segmentation makes of the process (:mod:`hopperflow.model.observed`);
+* estimators: the maximum-likelihood fit and the one delta method (:mod:`hopperflow.fit.fourstate`),
+  the fit corrected for the detection limits (:mod:`hopperflow.fit.detection`);
+* test data: :meth:`FourStateModel.sample` (event tables) and
+  :func:`hopperflow.pipeline.synthetic.fourstate_mass_series` (mass series).
+
+:meth:`FourStateModel.fit` is kept as a convenience, but the model sits below the fits and imports
+nothing from :mod:`hopperflow.fit`, at module level or inside the method: the method calls the
+implementation that the package root binds to the role ``"FourStateModel.fit"``
+(:func:`hopperflow._lazy.bind`; it is :func:`hopperflow.fit.detection.fit_events`), imported on the
+first call.  A subclass defined in :mod:`hopperflow.fit` would not do: the pipeline, the sweep and
+the figures call ``FourStateModel.fit`` on this class, and fitted models (``fit.model``) must stay
+instances of this class (dataclass equality compares the class).
 """
 from __future__ import annotations
 
@@ -20,6 +36,7 @@ import numpy as np
 if TYPE_CHECKING:  # pandas is imported where a table is made, not with the model
     import pandas as pd
 
+from .._lazy import bound
 from .._validate import count, real
 from ..errors import ParameterError
 
@@ -437,6 +454,12 @@ class FourStateModel:
             goodness of fit of the predicted clogging-time distribution against a single
             exponential; the corrected fit also holds the uncorrected one as ``segmented``.
 
+        Notes
+        -----
+        The estimators live in :mod:`hopperflow.fit` (:func:`hopperflow.fit.fourstate.fit_fourstate`,
+        :func:`hopperflow.fit.detection.fit_corrected`); this method reaches them through the
+        package root's binding (see the module docstring), not through an import.
+
         Examples
         --------
         >>> truth = FourStateModel(0.6, 0.8, 1.3, 70.0)
@@ -444,10 +467,4 @@ class FourStateModel:
         >>> abs(fit.p - 0.6) < 4 * fit.stderr["p"]
         True
         """
-        if segmentation is not None:
-            from ..fit.detection import fit_corrected
-
-            return fit_corrected(events, segmentation, source=source)
-        from .fourstate_fit import fit_fourstate
-
-        return fit_fourstate(events, source=source)
+        return bound("FourStateModel.fit")(events, source=source, segmentation=segmentation)

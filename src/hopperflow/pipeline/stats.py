@@ -475,7 +475,7 @@ def threshold_sensitivity(mass: pd.DataFrame, segmentation=None, *, min_pause=No
     Examples
     --------
     >>> from hopperflow import FourStateModel
-    >>> from hopperflow.fit.detection import fourstate_mass_series
+    >>> from hopperflow.pipeline.synthetic import fourstate_mass_series
     >>> m, off = fourstate_mass_series(FourStateModel(0.595, 0.77, 1.26, 69.4), 1500, seed=2)
     >>> fid = np.repeat(np.arange(off.size - 1), np.diff(off))
     >>> ms = pd.DataFrame({"flow_id": fid, "frame": np.arange(m.size) - off[fid], "t": 0.0, "mass": m})
@@ -485,7 +485,7 @@ def threshold_sensitivity(mass: pd.DataFrame, segmentation=None, *, min_pause=No
     """
     from ..errors import HopperflowError, ParameterError
     from ..fit.detection import fit_corrected
-    from ..model.fourstate_fit import fit_fourstate
+    from ..fit.fourstate import fit_fourstate
     from ..segmentation import Segmentation
     from .analyze import mass_to_events
 

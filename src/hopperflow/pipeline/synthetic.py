@@ -14,6 +14,10 @@ The truth is computed from the noiseless positions of every grain with the geome
 observed tracks add what a tracker does: Gaussian position jitter, missed detections near the
 outlet (same id, a gap), grains lost near the outlet and found again under a new id, and grains
 first detected only once they are beyond the boundary.
+
+:func:`fourstate_mass_series` is the other test-data generator: mass series of the four-state chain
+itself (a constant flow rate, exact jump times), for the checks of the detection-limit corrected
+fit (:func:`hopperflow.fit.detection.fit_corrected`).
 """
 from __future__ import annotations
 
@@ -27,7 +31,7 @@ from ..errors import ParameterError
 from .mass import boundary_fraction
 from .meta import TrackMetadata
 
-__all__ = ["SyntheticRecording", "synthetic_recording", "random_schedule"]
+__all__ = ["SyntheticRecording", "synthetic_recording", "random_schedule", "fourstate_mass_series"]
 
 
 @dataclass(frozen=True)
@@ -351,3 +355,50 @@ def synthetic_recording(n_flows: int = 3, *, seed=None, schedules: list | None =
     mass = pd.concat(mass_parts, ignore_index=True) if mass_parts else pd.DataFrame(columns=["flow_id", "frame", "t", "mass"])
     events = pd.DataFrame(ev_rows, columns=["flow_id", "segment", "kind", "start", "duration", "mass", "censored"])
     return SyntheticRecording(tracks=tracks, mass=mass, events=events, meta=meta, starts=starts, crossed=crossed)
+
+
+def fourstate_mass_series(model, n_flows: int, *, seed, fps: float = 130.0, tail: float = 5.1,
+                          noise: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """Sampled mass series of the four-state chain: constant rate m_f/tau_f while flowing.
+
+    Each flow is sampled from its start (frame 0, t = 0) to its true clog plus ``tail`` s of
+    quiet; M is interpolated exactly between the chain's jump times (so events fall between
+    frames) and Gaussian noise of ``noise`` m_L is added per frame.
+
+    Returns
+    -------
+    (mass, offsets)
+        Concatenated series (m_L) and the offsets of the flows, for
+        ``hopperflow.segment(mass, offsets=offsets)``.
+
+    Examples
+    --------
+    >>> from hopperflow import FourStateModel
+    >>> m, off = fourstate_mass_series(FourStateModel(0.6, 0.8, 1.3, 70.0), 3, seed=1)
+    >>> off.size, bool(np.all(np.diff(off) > 5.1 * 130))
+    (4, True)
+    """
+    ev = model.sample(n_flows, seed=seed)
+    rng = np.random.default_rng(np.random.SeedSequence([int(np.random.default_rng(seed).integers(2**62)), 1]))
+    fid = ev["flow_id"].to_numpy()
+    dur = ev["duration"].to_numpy()
+    mass = ev["mass"].to_numpy()
+    starts = np.flatnonzero(np.r_[True, fid[1:] != fid[:-1]])
+    nseg = np.diff(np.r_[starts, len(fid)])
+    T = np.add.reduceat(dur, starts)
+    nf = np.ceil((T + tail) * fps).astype(np.int64)
+    off = np.r_[0.0, np.cumsum(T + tail + 1.0)[:-1]]  # flows laid end to end on one time axis
+    seg_end = np.cumsum(dur) - np.repeat(np.r_[0.0, np.cumsum(T)[:-1]], nseg) + np.repeat(off, nseg)
+    cm = np.cumsum(mass)
+    base = np.r_[0.0, cm][starts]
+    total = np.add.reduceat(mass, starts)
+    kt = np.concatenate([off, seg_end, off + T + tail + 0.5])
+    km = np.concatenate([base, cm, base + total])
+    order = np.argsort(kt, kind="stable")
+    offsets = np.r_[0, np.cumsum(nf)].astype(np.int64)
+    frame = np.arange(offsets[-1]) - np.repeat(offsets[:-1], nf)
+    t = np.repeat(off, nf) + frame / fps
+    m = np.interp(t, kt[order], km[order]) - np.repeat(base, nf)
+    if noise:
+        m += rng.normal(0.0, noise, m.size)
+    return m, offsets
