@@ -36,7 +36,7 @@ SCRIPT = textwrap.dedent("""
         "version": run("--version"),
         "fourstate": run("fourstate", "--json"),
         "sweep": run("sweep", "--grid", tmp + "/grid.toml", "--out", tmp + "/sweep", "--no-progress"),
-        "dem": run("dem", "run", "--flows", "1", "--seed", "1", "--out", tmp + "/dem", "--quiet"),
+        "dem": run("dem", "run", "--flows", "1", "--seed", "1", "--out", tmp + "/dem", "--no-progress"),
         "predict-clog": run("predict-clog", tmp + "/arches.csv"),
     }
     from hopperflow.reproduce import _arches_stage

@@ -243,7 +243,7 @@ def test_cli_first_passage_failure_is_one_line(tmp_path, capsys):
     from hopperflow.cli import main
 
     out = tmp_path / "PARAMS.toml"
-    rc = main(["calibrate", "--events", "thresholds", "--p", "0.6", "--tau-f", "0.8", "--tau-p", "0.6", "--m-f", "70",
+    rc = main(["calibrate", "--definition", "thresholds", "--p", "0.6", "--tau-f", "0.8", "--tau-p", "0.6", "--m-f", "70",
                "--delta-tilde", "0.0754", "--end-quiet", "1", "--backstop", "0", "--n", "300", "--out", str(out)])
     err = capsys.readouterr().err
     assert rc == 2 and not out.exists()

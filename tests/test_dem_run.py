@@ -154,7 +154,7 @@ def test_killed_run_resumes(tmp_path):
     _write_small_toml(cfgp)
     out = tmp_path / "killed"
     out.mkdir()
-    argv = ["dem", "run", "--config", cfgp, "--flows", 3, "--seed", 5, "--quiet", "--out", out]
+    argv = ["dem", "run", "--config", cfgp, "--flows", 3, "--seed", 5, "--no-progress", "--out", out]
     _run(argv, env_extra=_kill_env(tmp_path, out, HF_KILL_AT_NAME="flows.parquet"), kill=True)
     assert (out / "flows.parquet") not in _final_files(out)  # killed before that rename
     res = run_dem(small_config(), n_flows=2, seed=5, out=out)
@@ -177,7 +177,7 @@ def test_cli_bad_input_exit_2(tmp_path, capsys):
     _write_small_toml(cfgp)
     bad = tmp_path / "bad.toml"
     bad.write_text("[contact]\nfrictoin = 0.3\n")
-    base = ["dem", "run", "--flows", "1", "--seed", "1", "--quiet"]
+    base = ["dem", "run", "--flows", "1", "--seed", "1", "--no-progress"]
     assert main(base + ["--config", str(bad), "--out", str(tmp_path / "a")]) == 2
     assert "contact.frictoin" in capsys.readouterr().err
     assert main(base + ["--config", str(cfgp), "--outlet-width", "40", "--out", str(tmp_path / "b")]) == 2
@@ -202,7 +202,7 @@ def test_lammps_error_keeps_completed_flows(run2, tmp_path, monkeypatch, capsys)
         return original(self, flow_id, **kw)
 
     monkeypatch.setattr(hopper_mod.VirtualHopper, "run_flow", broken)
-    rc = main(["dem", "run", "--config", str(cfgp), "--flows", "3", "--seed", "11", "--out", str(out), "--quiet"])
+    rc = main(["dem", "run", "--config", str(cfgp), "--flows", "3", "--seed", "11", "--out", str(out), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2
     assert "LAMMPS" in err and "no/such/style" in err

@@ -62,7 +62,7 @@ def test_every_command_names_the_segmentation_options_alike():
         assert names <= opts, (cmd, names - opts)
     for cmd in ("simulate", "predict", "calibrate"):
         opts = {o for p in cli.commands[cmd].params for o in getattr(p, "opts", [])}
-        assert {"--events", "--x-stop", "--x-restart"} <= opts
+        assert {"--definition", "--x-stop", "--x-restart"} <= opts
 
 
 def test_stats_refuses_tables_of_different_definitions(capsys, tmp_path):

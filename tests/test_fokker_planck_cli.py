@@ -34,13 +34,13 @@ def test_qsd_json(capsys, tmp_path):
 def test_predict_json_keys_and_values(capsys, tmp_path):
     par = LangevinParams(x0=90.0, tau0=0.027, delta=22000.0, eps=300.0, r0=1.0, r1=3.0)
     path = par.to_toml(tmp_path / "p.toml")
-    out = _json(capsys, ["predict", "--params", str(path), "--json", "--n", "800", "--events", "thresholds"])
+    out = _json(capsys, ["predict", "--params", str(path), "--json", "--n", "800", "--definition", "thresholds"])
     assert {"p", "tau_f", "tau_p", "m_f", "mean_clog_time"} <= set(out)
     assert out["event_definition"]["kind"] == "thresholds"
     fp = first_passage(par, n=800)
     for k in ("p", "tau_f", "tau_p", "m_f", "mean_clog_time"):
         assert out[k] == pytest.approx(getattr(fp, k), rel=1e-12)
-    table = main(["predict", "--preset", "paper-D3.86", "--n", "500", "--events", "thresholds"])
+    table = main(["predict", "--preset", "paper-D3.86", "--n", "500", "--definition", "thresholds"])
     assert table == 0 and "tau_f" in capsys.readouterr().out
 
 
@@ -48,10 +48,10 @@ def test_calibrate_writes_params_usable_by_predict(capsys, tmp_path):
     out_path = tmp_path / "cal.toml"
     res = _json(capsys, ["calibrate", "--p", "0.6", "--tau-f", "0.8", "--tau-p", "1.2", "--m-f", "70",
                          "--outlet", "3.86", "--n-trajectories", "20000", "--n", "500", "--out", str(out_path), "--json",
-                         "--events", "thresholds"])
+                         "--definition", "thresholds"])
     assert res["delta_tilde"] == pytest.approx(1 / (0.89 * 3.86**2), rel=1e-9)
     assert set(res["std"]) == {"x0", "tau0", "delta", "eps", "r0", "r1"}
-    pred = _json(capsys, ["predict", "--params", str(out_path), "--json", "--n", "1000", "--events", "thresholds"])
+    pred = _json(capsys, ["predict", "--params", str(out_path), "--json", "--n", "1000", "--definition", "thresholds"])
     for k, v in {"p": 0.6, "tau_f": 0.8, "tau_p": 1.2, "m_f": 70.0}.items():
         assert pred[k] == pytest.approx(v, rel=0.01)
 

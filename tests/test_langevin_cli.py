@@ -38,7 +38,7 @@ def test_simulate_writes_events_and_series(tmp_path, capsys):
 def test_simulate_threshold_events(tmp_path, capsys):
     p = _params(tmp_path)
     out = tmp_path / "ev.parquet"
-    rc = main(["simulate", "--params", str(p), "--flows", "30", "--seed", "4", "--events", "thresholds",
+    rc = main(["simulate", "--params", str(p), "--flows", "30", "--seed", "4", "--definition", "thresholds",
                "--x-restart", "10", "--out", str(out), "--no-progress", "--json"])
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
@@ -68,7 +68,7 @@ def test_simulate_bad_input_exits_2_with_one_line(tmp_path, capsys):
     bad.write_text("x0 = -1\ntau0 = 1\ndelta = 1\neps = 0\nr0 = 1\nr1 = 1\n")
     cases.append(["--params", str(bad), "--out", str(tmp_path / "ev.parquet")])
     cases.append(["--params", str(p), "--x-restart", "5", "--out", str(tmp_path / "ev.parquet")])
-    cases.append(["--params", str(p), "--events", "thresholds", "--x-stop", "9", "--x-restart", "5",
+    cases.append(["--params", str(p), "--definition", "thresholds", "--x-stop", "9", "--x-restart", "5",
                   "--out", str(tmp_path / "ev.parquet")])
     for args in cases:
         capsys.readouterr()

@@ -110,7 +110,7 @@ def test_render_run_tiff_and_png(tmp_path):
 def test_cli_render(tmp_path, capsys):
     out = tmp_path / "v.tif"
     rc = main(["dem", "render", str(clip_dir()), "--out", str(out), "--frames", "0:3", "--preset", "hard",
-               "--noise", "0.03", "--quiet"])
+               "--noise", "0.03", "--no-progress"])
     assert rc == 0 and out.exists()
     assert "outlet centre (image)" in capsys.readouterr().out
     info = json.loads((tmp_path / "v.tif.json").read_text())
@@ -124,12 +124,12 @@ def test_cli_render(tmp_path, capsys):
 ])
 def test_cli_render_bad_input(tmp_path, capsys, args, words):
     out = tmp_path / "v.tif"
-    rc = main(["dem", "render", str(clip_dir()), "--out", str(out), "--quiet", *args])
+    rc = main(["dem", "render", str(clip_dir()), "--out", str(out), "--no-progress", *args])
     err = capsys.readouterr().err
     assert rc == 2 and err.startswith("error: ") and err.count("\n") == 1 and words in err
     assert list(tmp_path.iterdir()) == []
 
 
 def test_cli_render_not_a_run(tmp_path, capsys):
-    rc = main(["dem", "render", str(tmp_path), "--out", str(tmp_path / "v.tif"), "--quiet"])
+    rc = main(["dem", "render", str(tmp_path), "--out", str(tmp_path / "v.tif"), "--no-progress"])
     assert rc == 2 and "not a virtual-hopper run folder" in capsys.readouterr().err

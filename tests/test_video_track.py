@@ -131,7 +131,7 @@ def test_cli_track_then_analyze(short, tmp_path, capsys):
     oc = info["outlet_center_mm"]
     rc = main(["track", str(path), "--pixel-scale", "0.2", "--diameters", "6.0", "7.4", "8.6", "--fps", "130",
                "--outlet-center", str(oc[0]), str(oc[1]), "--outlet-width", str(info["outlet_width_mm"]),
-               "--frames", "0:60", "--processes", "1", "--out", str(out), "--json"])
+               "--frames", "0:60", "--workers", "1", "--out", str(out), "--json"])
     assert rc == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["n_frames"] == 60 and rep["n_tracks"] > 50
@@ -169,7 +169,7 @@ def _no_output(tmp_path, out):
 
 def _cli_fails(tmp_path, capsys, video, *extra, words):
     out = tmp_path / "t.parquet"
-    rc = main(["track", str(video), "--pixel-scale", extra[0] if extra else "0.2", "--out", str(out), "--quiet",
+    rc = main(["track", str(video), "--pixel-scale", extra[0] if extra else "0.2", "--out", str(out), "--no-progress",
                *extra[1:]])
     err = capsys.readouterr().err
     assert rc == 2, err
@@ -291,8 +291,8 @@ def test_frame_that_cannot_be_decoded_midway(tmp_path, capsys):
     oc = res.info["outlet_center_mm"]
     out = tmp_path / "t.parquet"
     rc = main(["track", str(frames), "--pixel-scale", "0.2", "--outlet-center", str(oc[0]), str(oc[1]),
-               "--outlet-width", str(res.info["outlet_width_mm"]), "--chunk-frames", "10", "--processes", "1",
-               "--out", str(out), "--quiet"])
+               "--outlet-width", str(res.info["outlet_width_mm"]), "--chunk-frames", "10", "--workers", "1",
+               "--out", str(out), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2 and err.startswith("error: ") and err.count("\n") == 1 and "cannot be decoded" in err, err
     assert "frame_0000037" in err
@@ -306,6 +306,6 @@ def test_without_the_video_extra_one_line(tmp_path, capsys, monkeypatch):
     rc = main(["track", str(tmp_path / "v.tif"), "--pixel-scale", "0.2", "--out", str(tmp_path / "t.parquet")])
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "hopperflow[video]" in err and "trackpy" in err
-    rc = main(["dem", "render", str(clip_dir()), "--out", str(tmp_path / "v.tif"), "--quiet"])
+    rc = main(["dem", "render", str(clip_dir()), "--out", str(tmp_path / "v.tif"), "--no-progress"])
     assert rc == 2 and "hopperflow[video]" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []

@@ -8,6 +8,7 @@ status 2, never a traceback.
 from __future__ import annotations
 
 import importlib
+import inspect
 import pkgutil
 import sys
 
@@ -25,13 +26,28 @@ def cli() -> None:
     """hopperflow: stochastic dynamics of granular hopper flow and clogging."""
 
 
+def _summary(command: click.Command) -> str:
+    """The first paragraph of a command's help, on one line: click's own short help ends at the
+    first full stop, which cuts "Fig. 1(c)" and "(paper Eqs. 2-4)" to "Fig." and "(paper Eqs."."""
+    text = inspect.cleandoc(command.help or "").split("\n\n", 1)[0]
+    return " ".join(text.split())
+
+
 def _register() -> None:
     for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
         if info.name.startswith("_"):
             continue
         module = importlib.import_module(f"{__name__}.{info.name}")
         for command in getattr(module, "COMMANDS", ()):
+            _summaries(command)
             cli.add_command(command)
+
+
+def _summaries(command: click.Command) -> None:
+    if not command.short_help:
+        command.short_help = _summary(command)
+    for sub in getattr(command, "commands", {}).values():
+        _summaries(sub)
 
 
 _register()

@@ -2,7 +2,7 @@
 
 ``--fps --w-zero --min-pause --min-flow-mass --end-quiet --quiet-mass`` build a
 :class:`hopperflow.Segmentation` (the laboratory's definition, the default everywhere); commands
-that also offer the first-passage theory's idealised events add ``--events thresholds`` with
+that also offer the first-passage theory's idealised events add ``--definition thresholds`` with
 ``--x-stop --x-restart`` (then ``--min-pause`` and ``--end-quiet`` are the thresholds' duration
 rules).
 """
@@ -36,8 +36,8 @@ class _FloatOrAuto(click.ParamType):
 
 
 def _segmentation_opts(func, *, thresholds: bool, auto: bool = False):
-    tail = "; with --events thresholds: 0" if thresholds else ""
-    quiet_tail = "; with --events thresholds: no limit" if thresholds else ""
+    tail = "; with --definition thresholds: 0" if thresholds else ""
+    quiet_tail = "; with --definition thresholds: no limit" if thresholds else ""
     kind = _FloatOrAuto() if auto else float
     auto_w = "; auto: a tenth of the data's steady flow rate" if auto else ""
     auto_m = "; auto: half a grain of the data" if auto else ""
@@ -90,34 +90,40 @@ def segmentation_options(func=None, *, auto: bool = False):
 
 
 def event_options(func):
-    """Add ``--events``, the segmentation options and ``--x-stop/--x-restart``; the command gets
-    ``definition`` (a Segmentation, or a Thresholds with ``--events thresholds``) and
+    """Add ``--definition``, the segmentation options and ``--x-stop/--x-restart``; the command gets
+    ``definition`` (a Segmentation, or a Thresholds with ``--definition thresholds``) and
     ``definition_given`` (True when any of these options was given)."""
 
     @functools.wraps(func)
-    def wrapper(*args, events="segments", fps=None, w_zero=None, min_pause=None, min_flow_mass=None,
-                end_quiet=None, quiet_mass=None, x_stop=None, x_restart=None, **kwargs):
+    def wrapper(*args, events="segments", old_events=None, fps=None, w_zero=None, min_pause=None,
+                min_flow_mass=None, end_quiet=None, quiet_mass=None, x_stop=None, x_restart=None, **kwargs):
+        if old_events is not None:
+            click.echo("warning: --events segments|thresholds is deprecated and will go in the next release; "
+                       "use --definition (--events names event-table files)", err=True)
+            events = old_events
         given = events != "segments" or any(
             v is not None for v in (fps, w_zero, min_pause, min_flow_mass, end_quiet, quiet_mass, x_stop, x_restart))
         if events == "thresholds":
             bad = [n for n, v in (("--fps", fps), ("--w-zero", w_zero), ("--min-flow-mass", min_flow_mass),
                                   ("--quiet-mass", quiet_mass)) if v is not None]
             if bad:
-                raise ParameterError(f"option(s) {', '.join(bad)} apply only to --events segments")
+                raise ParameterError(f"option(s) {', '.join(bad)} apply only to --definition segments")
             kw = {k: v for k, v in dict(min_pause=min_pause, end_quiet=end_quiet).items() if v is not None}
             definition = Thresholds(x_stop=x_stop, x_restart=x_restart, **kw)
         else:
             if x_stop is not None or x_restart is not None:
-                raise ParameterError("options --x-stop and --x-restart apply only with --events thresholds")
+                raise ParameterError("options --x-stop and --x-restart apply only with --definition thresholds")
             definition = _segmentation(fps, w_zero, min_pause, min_flow_mass, end_quiet, quiet_mass)
         return func(*args, definition=definition, definition_given=given, **kwargs)
 
     wrapper = click.option("--x-restart", type=float, default=None,
-                           help="With --events thresholds: a pause ends when x climbs to this, m_L/s (default 0.1 x0).")(wrapper)
+                           help="With --definition thresholds: a pause ends when x climbs to this, m_L/s (default 0.1 x0).")(wrapper)
     wrapper = click.option("--x-stop", type=float, default=None,
-                           help="With --events thresholds: a flow ends when x falls to this, m_L/s (default 0).")(wrapper)
+                           help="With --definition thresholds: a flow ends when x falls to this, m_L/s (default 0).")(wrapper)
     wrapper = _segmentation_opts(wrapper, thresholds=True)
-    wrapper = click.option("--events", "events", type=click.Choice(EVENT_CHOICES), default="segments", show_default=True,
+    wrapper = click.option("--events", "old_events", type=click.Choice(EVENT_CHOICES), default=None, hidden=True)(wrapper)
+    wrapper = click.option("--definition", "events", type=click.Choice(EVENT_CHOICES), default="segments",
+                           show_default=True,
                            help="Event definition: the laboratory's segmentation of the mass series (segments), or "
                                 "the first-passage theory's threshold crossings of x (thresholds).")(wrapper)
     return wrapper

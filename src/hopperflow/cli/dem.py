@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from ._common import echo_table
+from ._common import echo_table, progress_option
 
 __all__ = ["COMMANDS"]
 
@@ -21,8 +21,8 @@ def dem() -> None:
 @click.option("--flows", "n_flows", type=int, required=True, help="Total number of flows wanted in OUT.")
 @click.option("--seed", type=int, required=True, help="Random seed (fill and recirculation).")
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True, help="Output folder (resumed if it holds a run).")
-@click.option("--quiet", is_flag=True, help="No progress bars.")
-def run_cmd(config_path, outlet_width, n_grains, n_flows, seed, out, quiet) -> None:
+@progress_option()
+def run_cmd(config_path, outlet_width, n_grains, n_flows, seed, out, progress) -> None:
     """Run flows into OUT: tracks.parquet, snapshots.parquet, truth.parquet, flows.parquet, meta.json."""
     from ..dem import default_dem_config, load_dem_config, run_dem
 
@@ -31,7 +31,7 @@ def run_cmd(config_path, outlet_width, n_grains, n_flows, seed, out, quiet) -> N
         cfg = cfg.replace(cell={"outlet_width": outlet_width})
     if n_grains is not None:
         cfg = cfg.replace(grains={"n_grains": n_grains})
-    res = run_dem(cfg, n_flows=n_flows, seed=seed, out=out, progress=not quiet)
+    res = run_dem(cfg, n_flows=n_flows, seed=seed, out=out, progress=progress)
     f = res.flows
     rows = [("folder", str(res.out), ""), ("flows", res.n_flows, ""), ("resumed from", res.resumed_from, "flows")]
     if len(f):
@@ -85,8 +85,8 @@ def merge_cmd(runs, out) -> None:
 @click.option("--roi", type=float, nargs=4, default=None, metavar="XMIN YMIN XMAX YMAX",
               help="Field of view in the run's coordinates (mm); default the run's tracked window.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Noise seed.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
-def render_cmd(run_dir, out, pixel_scale, fps, preset, noise, full_well, exposure, blur, frames, roi, seed, quiet) -> None:
+@progress_option(help_text="Progress bar.")
+def render_cmd(run_dir, out, pixel_scale, fps, preset, noise, full_well, exposure, blur, frames, roi, seed, progress) -> None:
     """Draw RUN_DIR's grains as the laboratory's camera sees them (the virtual camera; needs hopperflow[video])."""
     from .track import _frames, _need_video
 
@@ -95,7 +95,7 @@ def render_cmd(run_dir, out, pixel_scale, fps, preset, noise, full_well, exposur
 
     model = ImageModel.preset(preset).replace(read_noise=noise, full_well=full_well, exposure=exposure, psf_sigma=blur)
     res = render_run(run_dir, out, pixel_scale=pixel_scale, fps=fps, model=model, frames=_frames(frames), roi=roi,
-                     seed=seed, progress=not quiet)
+                     seed=seed, progress=progress)
     oc = res.info.get("outlet_center_mm")
     rows = [("video", str(res.path), ""), ("camera", str(res.sidecar), ""), ("frames", res.n_frames, ""),
             ("image", f"{res.camera.width}x{res.camera.height}", "px"), ("pixel scale", res.camera.pixel_scale, "mm/px"),

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from ._common import echo_json, echo_table
+from ._common import echo_json, echo_table, progress_option
 from ._events import segmentation_options
 
 
@@ -78,7 +78,7 @@ def _is_mass_series(path, key) -> bool:
 @click.option("--strict", is_flag=True, help="Stop at the first bad row, or at motion after a clog, instead of "
                                              "skipping the flow or leaving that part out.")
 @click.option("--json", "as_json", is_flag=True, help="Print the run report as JSON.")
-@click.option("--progress/--no-progress", default=True, help="Progress bar on chunked reads.")
+@progress_option(help_text="Progress bar on chunked reads.")
 def analyze(tracks, segmentation, segmentation_given, auto_fields, outlet_center, outlet_width, out, mass_out, y_up,
             pixel_scale, diameters, starts, key, chunk_rows, by, split, strict, as_json, progress):
     """Tracked grains -> ejected mass M(t) -> flows, pauses and clogs (event table).

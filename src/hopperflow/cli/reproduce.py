@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import click
 
+from ._common import progress_option
 from ._events import segmentation_options
 
 
@@ -14,13 +15,13 @@ from ._events import segmentation_options
               help="Simulated flows at each other outlet size (default 4,000; 500 with --quick).")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of the whole run.")
 @click.option("--quick", is_flag=True, help="A reduced run (3,000 flows) that finishes in under a minute.")
-@click.option("--no-progress", is_flag=True, help="No progress bars.")
+@progress_option()
 @segmentation_options
-def reproduce(out, flows, outlet_flows, seed, quick, no_progress, segmentation, segmentation_given):
+def reproduce(out, flows, outlet_flows, seed, quick, progress, segmentation, segmentation_given):
     """Reproduce the paper's numbers and figures (preset paper-D3.86 and four more outlet sizes)."""
     from ..reproduce import reproduce as run
 
-    res = run(out, flows=flows, seed=seed, quick=quick, progress=not no_progress, segmentation=segmentation,
+    res = run(out, flows=flows, seed=seed, quick=quick, progress=progress, segmentation=segmentation,
               outlet_flows=outlet_flows)
     width = max(len(k) for k in res.results)
     click.echo(f"{'quantity':<{width}}  {'paper':>9}  {'this run':>9}  95% interval")

@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from ..errors import DataFileError
-from ._common import echo_json, echo_table
+from ._common import echo_json, echo_table, progress_option, workers_option
 from ._events import event_options
 from ._params import params_options
 
@@ -45,12 +45,11 @@ def _check_output(path: Path, suffixes: set[str] | None, what: str) -> None:
               help="Event table to write (.parquet or .csv).")
 @click.option("--series", "series", type=click.Path(dir_okay=False), default=None,
               help="Also write the sampled series x, y, M of every flow to this HDF5 file.")
-@click.option("--threads", type=int, default=None, help="numba threads (default all).")
-@click.option("--progress/--no-progress", default=None,
-              help="Show a progress bar (default: when stderr is a terminal).")
+@workers_option("--threads", help_text="numba threads (default all; the result does not depend on it).")
+@progress_option(default="when stderr is a terminal", help_text="Progress bar.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def simulate_cmd(params, n_flows, seed, dt, t_max, scheme, start, definition, definition_given, out, series,
-                 threads, progress, as_json):
+                 workers, progress, as_json):
     """Simulate an ensemble of flows of the Langevin model and write its event table."""
     from ..io.events import write_events
     from ..model.langevin import simulate
@@ -60,8 +59,8 @@ def simulate_cmd(params, n_flows, seed, dt, t_max, scheme, start, definition, de
     if series is not None:
         _check_output(Path(series), None, "series")
     res = simulate(params, n_flows, seed=seed, dt=dt, t_max=t_max, scheme=scheme, series=series,
-                   n_threads=threads, start=start, events=definition,
-                   progress=sys.stderr.isatty() if progress is None else progress)
+                   n_threads=workers, start=start, events=definition,
+                   progress=sys.stderr.isatty() if not isinstance(progress, bool) else progress)
     events = definition.kind if definition.kind == "thresholds" else "segments"
     write_events(res.events, out)
     s = res.summary()

@@ -5,6 +5,8 @@ from pathlib import Path
 
 import click
 
+from ._common import progress_option
+
 
 @click.command("sweep")
 @click.option("--grid", "grid_path", required=True, type=click.Path(dir_okay=False), help="The grid, a TOML file.")
@@ -12,14 +14,14 @@ import click
 @click.option("--scheduler", default=None, help="Address of a running dask scheduler; default a LocalCluster on localhost.")
 @click.option("--workers", default=2, show_default=True, type=int, help="Workers of the LocalCluster.")
 @click.option("--serial", is_flag=True, help="Run in this process without Dask (same results).")
-@click.option("--no-progress", is_flag=True, help="No progress bar.")
-def sweep(grid_path, out, scheduler, workers, serial, no_progress):
+@progress_option(help_text="Progress bar.")
+def sweep(grid_path, out, scheduler, workers, serial, progress):
     """Simulate and analyse every point of GRID.toml; results in OUT/sweep.parquet and OUT/figures/."""
     from ..io._atomic import atomic_path
     from ..sweep import read_grid, run_sweep, sweep_figure
 
     grid = read_grid(grid_path)
-    table = run_sweep(grid, out, scheduler=scheduler, n_workers=workers, serial=serial, progress=not no_progress)
+    table = run_sweep(grid, out, scheduler=scheduler, n_workers=workers, serial=serial, progress=progress)
     figdir = Path(out) / "figures"
     figdir.mkdir(exist_ok=True)
     import matplotlib.pyplot as plt

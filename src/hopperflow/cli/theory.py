@@ -78,7 +78,7 @@ def predict(params, definition, definition_given, seed, precision, max_flows, n,
     """The statistics a laboratory will measure: p, tau_F, tau_P, m_F, <T>, pause shares, back-flow.
 
     By default for the laboratory's segmentation of the mass series (a Monte Carlo estimate with
-    standard errors); with --events thresholds the first-passage equations' threshold events.
+    standard errors); with --definition thresholds the first-passage equations' threshold events.
     """
     from ..model.predict import STATISTICS, predict as run_predict
 
@@ -183,7 +183,7 @@ def _read_stats(path, outlet):
               help="Outlet size D/d_L instead of --delta-tilde: delta_tilde = 1/(a D^2).")
 @click.option("--law-a", type=float, default=0.89, show_default=True, help="Coefficient a of the outlet law.")
 @click.option("--delta-tilde-error", type=float, default=0.0, show_default=True,
-              help="Standard error of delta_tilde (propagated; --events thresholds).")
+              help="Standard error of delta_tilde (propagated; --definition thresholds).")
 @click.option("--n-trajectories", type=int, default=None,
               help="Number of measured flows-until-clog: standard errors from counting statistics.")
 @click.option("--errors", "errors_text", default=None,
@@ -211,7 +211,7 @@ def calibrate_cmd(p, tau_f, tau_p, m_f, stats_path, delta_tilde, outlet, law_a, 
 
     By default the targets mean the laboratory's segmentation of the mass series, and the
     parameters are found on the segmented simulator and checked on an independent ensemble;
-    --events thresholds fits the first-passage statistics instead (fast, a different definition).
+    --definition thresholds fits the first-passage statistics instead (fast, a different definition).
     """
     from ..fit.calibrate import calibrate, count_errors
     from ..fit.outlet import delta_tilde_from_outlet

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from ._common import echo_json, echo_table
+from ._common import echo_json, echo_table, progress_option, workers_option
 
 __all__ = ["COMMANDS"]
 
@@ -50,14 +50,14 @@ def _frames(text):
 @click.option("--frames", "frames", default=None, metavar="A:B", help="Only frames A..B-1.")
 @click.option("--search-range", type=float, default=None, help="Linking search range from the predicted position (mm; default 0.8 d_min).")
 @click.option("--memory", type=int, default=3, show_default=True, help="Frames a grain may be missed and keep its id.")
-@click.option("--processes", type=int, default=None, help="Worker processes (default: the CPUs, at most 8).")
+@workers_option("--processes", help_text="Worker processes (default: the CPUs, at most 8).")
 @click.option("--chunk-frames", type=int, default=None,
               help="Frames per resumable chunk (default a sixteenth of the frames, 10 to 200).")
 @click.option("--keep-parts", is_flag=True, help="Keep the folder of located features.")
 @click.option("--json", "as_json", is_flag=True, help="Print the run report as JSON.")
-@click.option("--quiet", is_flag=True, help="No progress bars.")
+@progress_option()
 def track_cmd(video, pixel_scale, diameters, fps, out, roi, outlet_center, outlet_width, margin, below, frames,
-              search_range, memory, processes, chunk_frames, keep_parts, as_json, quiet) -> None:
+              search_range, memory, workers, chunk_frames, keep_parts, as_json, progress) -> None:
     """Track VIDEO (TIFF stack, folder of PNG/TIFF frames, or a video file) into a tracks table.
 
     Rows: frame, particle, x, y (mm, image coordinates, y down), diameter (mm, one of --diameters,
@@ -69,8 +69,8 @@ def track_cmd(video, pixel_scale, diameters, fps, out, roi, outlet_center, outle
 
     res = track_video(video, out, pixel_scale=pixel_scale, diameters=diameters, fps=fps, roi=roi,
                       outlet_center=outlet_center, outlet_width=outlet_width, margin=margin, below=below,
-                      frames=_frames(frames), search_range=search_range, memory=memory, processes=processes,
-                      chunk_frames=chunk_frames, progress=not quiet and not as_json, keep_parts=keep_parts)
+                      frames=_frames(frames), search_range=search_range, memory=memory, processes=workers,
+                      chunk_frames=chunk_frames, progress=progress and not as_json, keep_parts=keep_parts)
     if as_json:
         echo_json(res.to_dict())
         return
