@@ -127,6 +127,13 @@ def pipeline_on_series(series_path, *, segmentation=None, progress: bool = False
     sf = open_series(series_path)
     parts, w_samples, x_samples = [], [], []
     try:
+        if progress:
+            # compile the segmenter (both drivers) before the bar, whose first ETA would include it
+            from .events import over_frames
+            from .segmentation import Segmentation
+
+            for n in (2, 65):
+                over_frames(np.zeros(8 * n), segmentation or Segmentation(fps=sf.fps), offsets=np.arange(0, 8 * n + 1, 8))
         bar = _bar(progress, total=sf.n_flows, desc="pipeline", unit="flow")
         for ids, off, m, x, _y in sf.iter_chunks(flows_per_chunk):
             mass = _mass_table(ids, off, m, sf.fps)

@@ -35,8 +35,15 @@ from __future__ import annotations
 # online segmentation), ``_steps`` (vector layouts, constants, steps of x, switching),
 # ``_trajectory`` (one trajectory, its drivers) and ``_lanes`` (interleaved Euler-Maruyama).
 # Callers use this one namespace, ``from hopperflow.model import _kernels as K``.
-from .. import _segkernel as _seg
-from . import _lanes, _rng, _steps, _trajectory
+from pathlib import Path as _Path
+
+from . import _cachestamp
+
+# before the kernels are imported: their cached code embeds the segmenter (see _cachestamp)
+_cachestamp.drop_stale_caches(_Path(__file__).parent.parent / "_segkernel.py", _Path(__file__).parent / "__pycache__")
+
+from .. import _segkernel as _seg  # noqa: E402
+from . import _lanes, _rng, _steps, _trajectory  # noqa: E402
 
 for _m in (_rng, _seg, _steps, _trajectory, _lanes):
     globals().update({k: v for k, v in vars(_m).items() if not k.startswith("__") and k not in
