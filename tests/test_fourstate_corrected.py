@@ -234,3 +234,15 @@ def test_moved_names_work_at_their_old_paths_with_a_deprecation_warning():
     with pytest.raises(AttributeError):
         detection.no_such_name
     assert hf.FourStateFit is FourStateFit and hf.ClogTimeGoodnessOfFit is fourstate.ClogTimeGoodnessOfFit
+
+
+def test_a_pause_a_frame_past_end_quiet_has_a_finite_likelihood():
+    # the frame count of the end rule's clock depends on the phase of the frames: an observed
+    # pause may end up a frame past l_E; with min_flow_mass 0 (no small restarts) that was -inf
+    from hopperflow.model.observed import ObservedLaws
+
+    seg = Segmentation(min_flow_mass=0.0)
+    pr = ObservedLaws(0.595, 0.77, 1.26, 69.4, seg)
+    z = np.array([4.9692, pr.l_e - 2 * pr.b + 0.5 / seg.fps])
+    assert np.isfinite(pr.log_pause_density(z)).all()
+    assert not np.isfinite(pr.log_pause_density(np.array([pr.l_e + 0.1]))).all()

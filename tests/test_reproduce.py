@@ -100,11 +100,12 @@ def test_arches_compared_with_the_paper(run):
         assert f"reproduces the paper&#x27;s sign of {', '.join(none)}" in html
 
 
-def _hand_z(this, lo, hi, printed, n_run, n_paper):
+def _hand_z(this, lo, hi, printed, n_run, n_paper, decimals=None):
     # the rule written out again: the run's se from its 95% interval, the paper's counting error
     # on n_paper flows scaled from it, the rounding of the printed digits as a uniform error
     se = (hi - lo) / 3.919927969080108
-    decimals = len(repr(float(printed)).split(".")[1].rstrip("0"))
+    if decimals is None:
+        decimals = len(repr(float(printed)).split(".")[1].rstrip("0"))
     var = se**2 + (se**2 * n_run / n_paper if n_paper else 0.0) + (0.5 * 10.0**-decimals) ** 2 / 3.0
     return (this - printed) / math.sqrt(var)
 
@@ -126,6 +127,11 @@ def test_verdict_against_hand_computed_z_scores():
     # p: 0.0062 over sqrt(0.001837^2 (1 + 42/35) + 0.0005^2 / 3) = 2.263
     v = compare_with_paper(0.6012, (0.5976, 0.6048), 0.595, n_run=42_000, n_paper=35_000)
     assert v.z == pytest.approx(2.2631, abs=1e-4)
+    # printed trailing zeros count: "0.580" is known to +- 0.0005, not +- 0.005
+    v2 = compare_with_paper(0.5714, (0.5644, 0.5784), 0.58, n_run=42_000, n_paper=35_000, decimals=3)
+    v1 = compare_with_paper(0.5714, (0.5644, 0.5784), 0.58, n_run=42_000, n_paper=35_000)
+    assert v2.se_printed == pytest.approx(0.0005 / 3**0.5) and v1.se_printed == pytest.approx(0.005 / 3**0.5)
+    assert v2.z == pytest.approx(_hand_z(0.5714, 0.5644, 0.5784, 0.58, 42_000, 35_000, 3), rel=1e-12)
     # the boundaries: |z| < 2 agrees, 2 <= |z| < 3 is tension, beyond disagrees
     ref = 5.123456789  # rounding error 3e-10: z is the distance in units of se_run = 1
     ci = (ref - 1.959963984540054, ref + 1.959963984540054)
@@ -141,8 +147,11 @@ def test_every_row_has_its_verdict(run):
     for key in KEYS:
         rec = data[key]
         n_paper = None if key == "delta_tilde_law_a" else 35_000
-        ref = 0.697 if key == "c" else PAPER_VALUES[key]
-        z = _hand_z(rec["this_run"], *rec["ci"], ref, n_run, n_paper)
+        # where the printed number disagrees with its derivation from the paper's own p, tau_F,
+        # tau_P (docs/fourstate.md) the row is compared with the derivation
+        ref = {"c": 0.697, "tau_plus": 2.837, "tau_minus": 0.575}.get(key, PAPER_VALUES[key])
+        # the paper prints tau_minus as 0.580: three decimals, whatever the float says
+        z = _hand_z(rec["this_run"], *rec["ci"], ref, n_run, n_paper, 3 if key == "tau_minus" else None)
         assert rec["z"] == pytest.approx(z, rel=1e-9), key
         want = "agree" if abs(z) < 2 else "tension" if abs(z) < 3 else "disagree"
         assert rec["verdict"] == want, key
@@ -154,3 +163,15 @@ def test_every_row_has_its_verdict(run):
     assert d["n_flows"] == d["n_complete"] == d["engine_clogs"] == 250 and d["n_censored"] == 0
     assert d["pauses"] == d["label_stops_pauses"]
     assert "The virtual hopper through the laboratory's path" in html
+
+
+def test_a_definition_that_does_not_fit_the_dem_sample_does_not_lose_the_run():
+    from hopperflow.reproduce import _dem_through_pipeline
+    from hopperflow.segmentation import Segmentation
+
+    notes = []
+    assert _dem_through_pipeline(notes, Segmentation(end_quiet=6.0)) is None  # its recordings keep 5 s
+    assert len(notes) == 1 and "virtual-hopper sample not analysed" in notes[0]
+    notes = []
+    d = _dem_through_pipeline(notes, Segmentation())
+    assert d["n_complete"] == 250 and not notes

@@ -58,6 +58,11 @@ OUTLETS: tuple[float, ...] = (3.3, 3.6, 3.86, 4.2, 4.6)
 #: error enters each row's verdict (:mod:`hopperflow.verdict`).  The outlet law's a is fitted over
 #: five outlets and the paper gives it no error: only its rounding is counted there.
 PAPER_FLOWS = 35_000
+#: The paper's own p = 0.595, tau_F = 0.77 s, tau_P = 1.26 s through Eq. (4) (docs/fourstate.md).
+PAPER_DERIVED: dict[str, float] = {"c": 0.697, "tau_plus": 2.837, "tau_minus": 0.575}
+#: Decimals of the printed numbers where a float drops a trailing zero ("0.580"); the others are
+#: printed with the digits of their shortest form.
+PAPER_DECIMALS: dict[str, int] = {"tau_minus": 3}
 MAIN_OUTLET = 3.86
 PRESET = "paper-D3.86"
 
@@ -337,14 +342,18 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
         notes.append(f"Fokker-Planck fit of the W histograms failed: {exc}")
     timings["outlets"] = time.perf_counter() - t0
 
-    # the printed c is 1 - c; the row is compared with the value consistent with the paper
-    results["c"]["paper_consistent"] = 0.697
+    # where a printed number disagrees with the derivation from the paper's own p, tau_F, tau_P
+    # (docs/fourstate.md), the row is compared with the derivation: c is printed as 1 - c, and
+    # tau_+ and tau_- come out 2.837 s and 0.575 s, not the printed 2.856 s and 0.580 s
+    for key, value in PAPER_DERIVED.items():
+        results[key]["paper_consistent"] = value
     n_run = int(events["flow_id"].nunique())
     for key, rec in results.items():
         rec["unit"] = _UNITS[key]
         if key in _NOTES:
             rec["note"] = _NOTES[key]
-        _add_verdict(rec, n_run=n_run, n_paper=None if key == "delta_tilde_law_a" else PAPER_FLOWS)
+        _add_verdict(rec, n_run=n_run, n_paper=None if key == "delta_tilde_law_a" else PAPER_FLOWS,
+                     decimals=PAPER_DECIMALS.get(key))
     tense = [f"{k} (z = {r['z']:+.1f})" for k, r in results.items() if r.get("verdict") not in (None, "agree")]
     if tense:
         notes.append("rows outside two combined standard errors of the paper (its counting error over "
@@ -404,15 +413,17 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     return ReproduceResult(out=out, results=results, timings=timings)
 
 
-def _add_verdict(rec: dict, *, n_run: int, n_paper: int | None) -> None:
-    """Put the row's z-score against the paper and its verdict into ``rec`` (nothing without both)."""
+def _add_verdict(rec: dict, *, n_run: int, n_paper: int | None, decimals: int | None = None) -> None:
+    """Put the row's z-score against the paper and its verdict into ``rec`` (nothing without both,
+    or where a number is not finite)."""
     from .verdict import compare_with_paper
 
     ref = rec.get("paper_consistent", rec.get("paper"))
     ci = rec.get("ci") or [None, None]
-    if ref is None or rec.get("this_run") is None or None in ci:
+    values = [ref, rec.get("this_run"), *ci]
+    if any(v is None or not math.isfinite(v) for v in values):
         return
-    v = compare_with_paper(rec["this_run"], ci, ref, n_run=n_run, n_paper=n_paper)
+    v = compare_with_paper(rec["this_run"], ci, ref, n_run=n_run, n_paper=n_paper, decimals=decimals)
     rec.update(reference=v.reference, z=v.z, verdict=v.verdict,
                se={"this_run": v.se_run, "paper_counting": None if math.isnan(v.se_paper) else v.se_paper,
                    "paper_rounding": v.se_printed},
@@ -434,9 +445,15 @@ def _dem_through_pipeline(notes: list, segmentation) -> dict | None:
     from .pipeline.analyze import analyze_mass
     from .pipeline.stats import flow_statistics
 
-    ev = analyze_mass(sample["mass"], segmentation=segmentation, source="sample_mass.parquet",
-                      outlet_width=sample["meta"].get("outlet_width_dL")).events
-    st = flow_statistics(ev, by=None, segmentation=segmentation)
+    try:
+        ev = analyze_mass(sample["mass"], segmentation=segmentation, source="sample_mass.parquet",
+                          outlet_width=sample["meta"].get("outlet_width_dL")).events
+        st = flow_statistics(ev, by=None, segmentation=segmentation)
+    except HopperflowError as exc:
+        # a definition that does not fit the sample (another frame rate, a longer end_quiet than
+        # its recordings keep) must not lose the run
+        notes.append(f"virtual-hopper sample not analysed under the {segmentation.name}: {exc}")
+        return None
     st = st[0] if isinstance(st, list) else st
     d = st.as_dict()
     lab = label_stops(sample["snapshots"], sample["mass"], segmentation).groupby("event_id").first()

@@ -71,7 +71,7 @@ class Verdict:
 
 
 def compare_with_paper(this_run: float, ci: tuple[float, float], reference: float, *, n_run: int,
-                       n_paper: int | None) -> Verdict:
+                       n_paper: int | None, decimals: int | None = None) -> Verdict:
     """Compare a run's estimate with a printed number from both uncertainties.
 
     Parameters
@@ -87,6 +87,9 @@ def compare_with_paper(this_run: float, ci: tuple[float, float], reference: floa
     n_paper : int or None
         Flows behind the printed number, or None where the paper does not say (then only its
         rounding is counted).
+    decimals : int, optional
+        Decimals of the printed number (default: those of its shortest form, which drops a
+        printed trailing zero: give 3 for "0.580").
 
     Returns
     -------
@@ -101,7 +104,7 @@ def compare_with_paper(this_run: float, ci: tuple[float, float], reference: floa
     lo, hi = float(ci[0]), float(ci[1])
     se_run = (hi - lo) / (2.0 * _Z95)
     se_paper = se_run * math.sqrt(n_run / n_paper) if n_paper else math.nan
-    se_printed = printed_rounding_se(reference)
+    se_printed = printed_rounding_se(reference) if decimals is None else 0.5 * 10.0 ** (-decimals) / math.sqrt(3.0)
     total = math.sqrt(se_run**2 + (0.0 if math.isnan(se_paper) else se_paper**2) + se_printed**2)
     z = (float(this_run) - float(reference)) / total if total > 0 else math.inf
     a = abs(z)

@@ -16,9 +16,10 @@ from pathlib import Path
 DEPENDENTS = ("_trajectory", "_lanes", "_steps")
 
 
-def drop_stale_caches(source: Path, cache: Path, dependents=DEPENDENTS) -> bool:
-    """Delete the cached numba code of ``dependents`` in ``cache`` if ``source`` changed since the
-    digest stamped there; returns True when it did.  Nothing happens where ``cache`` is not
+def drop_stale_caches(source, cache: Path, dependents=DEPENDENTS) -> bool:
+    """Delete the cached numba code of ``dependents`` in ``cache`` if ``source`` (a file or a
+    sequence of files) changed since the digest stamped there; returns True when it did.  (With
+    ``NUMBA_CACHE_DIR`` set the caches live elsewhere: clear that folder after such an edit.)  Nothing happens where ``cache`` is not
     writable (an installed package: an upgrade replaces every file, which numba does notice).
 
     Examples
@@ -30,7 +31,8 @@ def drop_stale_caches(source: Path, cache: Path, dependents=DEPENDENTS) -> bool:
     (True, False)
     """
     try:
-        digest = hashlib.sha256(Path(source).read_bytes()).hexdigest()
+        sources = [source] if isinstance(source, (str, Path)) else list(source)
+        digest = hashlib.sha256(b"".join(Path(s).read_bytes() for s in sources)).hexdigest()
         stamp = Path(cache) / "segkernel.sha256"
         if stamp.exists() and stamp.read_text() == digest:
             return False

@@ -40,7 +40,10 @@ from pathlib import Path as _Path
 from . import _cachestamp
 
 # before the kernels are imported: their cached code embeds the segmenter (see _cachestamp)
-_cachestamp.drop_stale_caches(_Path(__file__).parent.parent / "_segkernel.py", _Path(__file__).parent / "__pycache__")
+_here = _Path(__file__).parent
+# the trajectory kernels inline the segmenter, the steps and the random numbers of these files
+_cachestamp.drop_stale_caches([_here.parent / "_segkernel.py", _here / "_steps.py", _here / "_rng.py"],
+                              _here / "__pycache__")
 
 from .. import _segkernel as _seg  # noqa: E402
 from . import _lanes, _rng, _steps, _trajectory  # noqa: E402

@@ -204,9 +204,12 @@ class ObservedLaws:
         spacings of x stays below l_e (the alternating sum of the spacings' law)."""
         k = self.k[None, :]
         out = np.zeros(np.broadcast_shapes(np.shape(x), k.shape))
+        # one frame of slack: where the clock's frame count cuts a pause depends on the phase of
+        # the frames, so an observed pause may end up to a frame past l_e (not a zero likelihood)
+        l_e = self.l_e + 2.0 * self.half
         with np.errstate(divide="ignore", invalid="ignore"):
             for j in range(int(self.k.max()) + 1):
-                base = 1.0 - j * self.l_e / x
+                base = 1.0 - j * l_e / x
                 term = np.where(base > 0, np.maximum(base, 0.0) ** (k - 1), 0.0)
                 out += np.where(j <= k, (-1.0) ** j * special.comb(k, j) * term, 0.0)
         return np.clip(out, 0.0, 1.0)
