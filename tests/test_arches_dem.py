@@ -14,14 +14,11 @@ from hopperflow.arches import Outlet, find_arch_allpairs, find_arches
 
 @pytest.fixture(scope="module")
 def sample():
-    try:
-        from hopperflow.dem.sample import load_dem_sample
+    # the sample is shipped: a missing or empty one fails here, it is not a reason to skip
+    from hopperflow.dem.sample import load_dem_sample
 
-        s = load_dem_sample()
-    except (ImportError, FileNotFoundError, OSError):
-        pytest.skip("no virtual-hopper sample shipped yet")
-    if len(s["snapshots"]) == 0:
-        pytest.skip("the virtual-hopper sample has no stop snapshots")
+    s = load_dem_sample()
+    assert len(s["snapshots"]) > 0, "the shipped virtual-hopper sample has no stop snapshots"
     return s["snapshots"], Outlet.from_meta(s["meta"])
 
 

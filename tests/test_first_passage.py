@@ -229,8 +229,7 @@ def test_shipped_preset_records_its_first_passage_statistics():
     par = load_preset("paper-D3.86")
     assert par.delta_tilde == pytest.approx(DT_PAPER, rel=1e-6)
     meta = tomllib.loads((resources.files("hopperflow") / "data" / "presets" / "paper-D3.86.toml").read_text())["meta"]
-    if "first_passage" not in meta:
-        pytest.skip("the preset does not record first-passage statistics")
+    assert "first_passage" in meta, "the shipped preset must record its first-passage statistics"
     fp = first_passage(par, n=4000)
     for k, v in meta["first_passage"].items():
         assert getattr(fp, k) == pytest.approx(v, rel=1e-3), k
@@ -289,7 +288,7 @@ def test_mean_clogging_time_against_the_segmented_simulator():
     # the package's simulator (issue 3) with the segmentation's Markov rules only (no restart-mass
     # criterion, 1 ms frames so the five-frame smoothing is short): the clogging time -- the start of
     # the final zero-flow run -- must agree with the backward solution under the same rules
-    langevin = pytest.importorskip("hopperflow.model.langevin")
+    from hopperflow.model import langevin  # ours: a missing module fails, it does not skip
     par = load_preset("paper-D3.86")
     res = langevin.simulate(par, 3000, seed=11, min_flow_mass=0.0, fps=1000.0, w_zero=4.0, min_pause=0.1,
                             end_quiet=5.0)

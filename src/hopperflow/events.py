@@ -236,7 +236,7 @@ def with_event_definition(events: pd.DataFrame, definition) -> pd.DataFrame:
     return events
 
 
-def flow_rate(mass, fps: float = 130.0) -> np.ndarray:
+def flow_rate(mass, fps: float = 130.0, *, offsets=None) -> np.ndarray:
     """Flow rate W(t) of a sampled mass series: slope of a parabola fitted to five frames.
 
     Parameters
@@ -245,11 +245,15 @@ def flow_rate(mass, fps: float = 130.0) -> np.ndarray:
         Ejected mass M at frames 0, 1, ..., n-1, m_L.
     fps : float
         Frame rate, 1/s.
+    offsets : array_like of int, optional
+        Series i is ``mass[offsets[i]:offsets[i+1]]`` (many flows concatenated): no window spans
+        two of them.
 
     Returns
     -------
     numpy.ndarray
-        W at every frame, m_L/s; NaN at the first two and last two frames (no centred window).
+        W at every frame, m_L/s; NaN at the first two and last two frames of each series (no
+        centred window).
 
     Notes
     -----
@@ -267,6 +271,11 @@ def flow_rate(mass, fps: float = 130.0) -> np.ndarray:
     w = np.full(m.shape, np.nan)
     if m.size >= 5:
         w[2:-2] = (2.0 * (m[4:] - m[:-4]) + (m[3:-1] - m[1:-3])) * fps / 10.0
+    if offsets is not None:
+        offs = np.asarray(offsets, np.int64)
+        for d in (0, 1):  # the windows that reach across a boundary
+            for edge in (offs[1:-1] + d, offs[1:-1] - 1 - d):
+                w[edge[(edge >= 0) & (edge < m.size)]] = np.nan
     return w
 
 
@@ -496,6 +505,17 @@ def over_frames(series, definition: Segmentation, *, offsets) -> np.ndarray:
     return used
 
 
+def compile_segmenter(definition: Segmentation) -> None:
+    """Compile (or load from numba's cache) both drivers of the segmenter, serial and parallel,
+    so that a progress bar started after this does not count the compilation (private use)."""
+    for n in (1, _PARALLEL_FROM):
+        over_frames(np.zeros(8 * n), definition, offsets=np.arange(0, 8 * n + 1, 8))
+
+
+#: Flows from which the segmenter runs its parallel driver.
+_PARALLEL_FROM = 65
+
+
 def _segment_arrays(mass, offs, seg, cap, *, used_out=None):
     from . import _segkernel as K
 
@@ -506,7 +526,7 @@ def _segment_arrays(mass, offs, seg, cap, *, used_out=None):
     o_mass = np.zeros((n, cap))
     o_cens = np.zeros(n, bool)
     o_used = np.zeros(n, np.int64) if used_out is None else used_out
-    fn = K.segment_many_parallel if n > 64 else K.segment_many
+    fn = K.segment_many_parallel if n >= _PARALLEL_FROM else K.segment_many
     fn(mass, offs.astype(np.int64), seg["fps"], seg["w_zero"], seg["l_min"], seg["l_end"],
        seg["min_flow_mass"], seg["quiet_mass"], cap, o_nseg, o_start, o_len, o_mass, o_cens, o_used)
     if used_out is not None:

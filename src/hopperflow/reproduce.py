@@ -60,9 +60,6 @@ OUTLETS: tuple[float, ...] = (3.3, 3.6, 3.86, 4.2, 4.6)
 PAPER_FLOWS = 35_000
 #: The paper's own p = 0.595, tau_F = 0.77 s, tau_P = 1.26 s through Eq. (4) (docs/fourstate.md).
 PAPER_DERIVED: dict[str, float] = {"c": 0.697, "tau_plus": 2.837, "tau_minus": 0.575}
-#: Decimals of the printed numbers where a float drops a trailing zero ("0.580"); the others are
-#: printed with the digits of their shortest form.
-PAPER_DECIMALS: dict[str, int] = {"tau_minus": 3}
 MAIN_OUTLET = 3.86
 PRESET = "paper-D3.86"
 
@@ -133,12 +130,11 @@ def pipeline_on_series(series_path, *, segmentation=None, progress: bool = False
     parts, w_samples, x_samples = [], [], []
     try:
         if progress:
-            # compile the segmenter (both drivers) before the bar, whose first ETA would include it
-            from .events import over_frames
+            # before the bar, whose first ETA would include the compilation
+            from .events import compile_segmenter
             from .segmentation import Segmentation
 
-            for n in (2, 65):
-                over_frames(np.zeros(8 * n), segmentation or Segmentation(fps=sf.fps), offsets=np.arange(0, 8 * n + 1, 8))
+            compile_segmenter(segmentation or Segmentation(fps=sf.fps))
         bar = _bar(progress, total=sf.n_flows, desc="pipeline", unit="flow")
         for ids, off, m, x, _y in sf.iter_chunks(flows_per_chunk):
             mass = _mass_table(ids, off, m, sf.fps)
@@ -352,17 +348,17 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
         rec["unit"] = _UNITS[key]
         if key in _NOTES:
             rec["note"] = _NOTES[key]
-        _add_verdict(rec, n_run=n_run, n_paper=None if key == "delta_tilde_law_a" else PAPER_FLOWS,
-                     decimals=PAPER_DECIMALS.get(key))
+        _add_verdict(rec, n_run=n_run, n_paper=None if key == "delta_tilde_law_a" else PAPER_FLOWS)
     tense = [f"{k} (z = {r['z']:+.1f})" for k, r in results.items() if r.get("verdict") not in (None, "agree")]
     if tense:
         notes.append("rows outside two combined standard errors of the paper (its counting error over "
                      f"{PAPER_FLOWS:,} flows, its rounding and this run's): " + ", ".join(tense))
-    dem_path = _dem_through_pipeline(notes, segmentation)
+    sample, snaps = _dem_sample(segmentation)  # read and labelled once, for both stages below
+    dem_path = _dem_through_pipeline(notes, segmentation, sample=sample, snaps=snaps)
 
     # 4: arches -----------------------------------------------------------------------------------
     t0 = time.perf_counter()
-    arch_figs, arch_summary, arch_rows = _arches_stage(notes, progress, segmentation)
+    arch_figs, arch_summary, arch_rows = _arches_stage(notes, progress, segmentation, sample=sample, snaps=snaps)
     arch_screen = _arch_screen(notes) if arch_rows else None
     timings["arches"] = time.perf_counter() - t0
 
@@ -413,7 +409,7 @@ def reproduce(out="results", *, flows: int = 42_000, seed: int = 0, quick: bool 
     return ReproduceResult(out=out, results=results, timings=timings)
 
 
-def _add_verdict(rec: dict, *, n_run: int, n_paper: int | None, decimals: int | None = None) -> None:
+def _add_verdict(rec: dict, *, n_run: int, n_paper: int | None) -> None:
     """Put the row's z-score against the paper and its verdict into ``rec`` (nothing without both,
     or where a number is not finite)."""
     from .verdict import compare_with_paper
@@ -423,25 +419,36 @@ def _add_verdict(rec: dict, *, n_run: int, n_paper: int | None, decimals: int | 
     values = [ref, rec.get("this_run"), *ci]
     if any(v is None or not math.isfinite(v) for v in values):
         return
-    v = compare_with_paper(rec["this_run"], ci, ref, n_run=n_run, n_paper=n_paper, decimals=decimals)
+    v = compare_with_paper(rec["this_run"], ci, ref, n_run=n_run, n_paper=n_paper)
     rec.update(reference=v.reference, z=v.z, verdict=v.verdict,
                se={"this_run": v.se_run, "paper_counting": None if math.isnan(v.se_paper) else v.se_paper,
                    "paper_rounding": v.se_printed},
                paper_flows=n_paper)
 
 
-def _dem_through_pipeline(notes: list, segmentation) -> dict | None:
-    """The shipped virtual-hopper sample through the laboratory's path (``analyze`` -> ``stats``):
-    its flows, clogs and pauses against the engine's own outcome, and the four-state fit with its
-    goodness of fit."""
+def _dem_sample(segmentation):
+    """The shipped virtual-hopper sample and its stop snapshots labelled by ``segmentation``
+    (:func:`hopperflow.dem.labels.label_stops`), or (the reason it is missing, None)."""
     try:
         from .dem.sample import load_dem_sample
 
         sample = load_dem_sample()
     except (FileNotFoundError, OSError, ImportError, KeyError) as exc:
-        notes.append(f"virtual-hopper sample not analysed: not in the package ({type(exc).__name__})")
-        return None
+        return type(exc).__name__, None
     from .dem.labels import label_stops
+
+    return sample, label_stops(sample["snapshots"], sample["mass"], segmentation)
+
+
+def _dem_through_pipeline(notes: list, segmentation, *, sample=None, snaps=None) -> dict | None:
+    """The shipped virtual-hopper sample through the laboratory's path (``analyze`` -> ``stats``):
+    its flows, clogs and pauses against the engine's own outcome, and the four-state fit with its
+    goodness of fit.  ``sample, snaps`` as :func:`_dem_sample` gives them (read here if not given)."""
+    if sample is None:
+        sample, snaps = _dem_sample(segmentation)
+    if isinstance(sample, str):
+        notes.append(f"virtual-hopper sample not analysed: not in the package ({sample})")
+        return None
     from .pipeline.analyze import analyze_mass
     from .pipeline.stats import flow_statistics
 
@@ -456,7 +463,7 @@ def _dem_through_pipeline(notes: list, segmentation) -> dict | None:
         return None
     st = st[0] if isinstance(st, list) else st
     d = st.as_dict()
-    lab = label_stops(sample["snapshots"], sample["mass"], segmentation).groupby("event_id").first()
+    lab = snaps.groupby("event_id").first()
     flows = sample["flows"]
     out = {"n_flows": d["n_flows"], "n_complete": d["n_complete"], "n_censored": d["n_censored"],
            "pauses": int((ev["kind"] == "pause").sum()),
@@ -501,15 +508,14 @@ def _arch_screen(notes: list) -> dict | None:
     return rec
 
 
-def _arches_stage(notes: list, progress: bool, segmentation=None):
+def _arches_stage(notes: list, progress: bool, segmentation=None, *, sample=None, snaps=None):
     """Fig. 4 and the classifier from the shipped virtual-hopper snapshots, if present; the stops are
-    labelled pause or clog by ``segmentation`` applied to the engine's M(t) (:func:`label_stops`)."""
-    try:
-        from .dem.sample import load_dem_sample
-
-        sample = load_dem_sample()
-    except (FileNotFoundError, OSError, ImportError, KeyError) as exc:
-        notes.append(f"arch analysis skipped: no virtual-hopper sample in the package ({type(exc).__name__})")
+    labelled pause or clog by ``segmentation`` applied to the engine's M(t) (:func:`label_stops`);
+    ``sample, snaps`` as :func:`_dem_sample` gives them (read here if not given)."""
+    if sample is None:
+        sample, snaps = _dem_sample(segmentation)
+    if isinstance(sample, str):
+        notes.append(f"arch analysis skipped: no virtual-hopper sample in the package ({sample})")
         return [], {}, []
     from .arches import find_arches
     from .arches.classify import evaluate_classifiers
@@ -517,11 +523,8 @@ def _arches_stage(notes: list, progress: bool, segmentation=None):
     from .plots.fig4 import fig4
     from .report import ReportFigure
 
-    from .dem.labels import label_stops
-
     meta = sample["meta"]
     outlet = Outlet.from_meta(meta)  # rounded corners and wedge angle of the virtual hopper included
-    snaps = label_stops(sample["snapshots"], sample["mass"], segmentation)
     first = snaps.groupby("event_id").first()
     changed = int((first["engine_outcome"] != first["outcome"]).sum())
     dropped = int(sample["snapshots"]["event_id"].nunique() - len(first))

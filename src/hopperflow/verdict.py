@@ -38,7 +38,10 @@ def printed_rounding_se(printed: float) -> float:
     text = repr(float(printed))
     if "e" in text or "E" in text:
         return 0.0
-    decimals = len(text.split(".")[1].rstrip("0")) if "." in text else 0
+    return _rounding_se(len(text.split(".")[1].rstrip("0")) if "." in text else 0)
+
+
+def _rounding_se(decimals: int) -> float:
     return 0.5 * 10.0 ** (-decimals) / math.sqrt(3.0)
 
 
@@ -104,7 +107,7 @@ def compare_with_paper(this_run: float, ci: tuple[float, float], reference: floa
     lo, hi = float(ci[0]), float(ci[1])
     se_run = (hi - lo) / (2.0 * _Z95)
     se_paper = se_run * math.sqrt(n_run / n_paper) if n_paper else math.nan
-    se_printed = printed_rounding_se(reference) if decimals is None else 0.5 * 10.0 ** (-decimals) / math.sqrt(3.0)
+    se_printed = printed_rounding_se(reference) if decimals is None else _rounding_se(decimals)
     total = math.sqrt(se_run**2 + (0.0 if math.isnan(se_paper) else se_paper**2) + se_printed**2)
     z = (float(this_run) - float(reference)) / total if total > 0 else math.inf
     a = abs(z)

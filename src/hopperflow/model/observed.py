@@ -199,16 +199,16 @@ class ObservedLaws:
     def _G(self, k, limit):
         return special.gammainc(k, self._x(limit) / self.tau_p)
 
-    def _all_short(self, x):
-        """P(each of k pauses < l_e | their sum is x), x of shape (n, K): the largest of k uniform
-        spacings of x stays below l_e (the alternating sum of the spacings' law)."""
-        k = self.k[None, :]
+    def _all_short(self, x, k=None):
+        """P(each of k pauses < l_e | their sum is x), x of shape (n, K) (or (n, 1) with one ``k``):
+        the largest of k uniform spacings of x stays below l_e (the alternating sum of its law)."""
+        k = (self.k if k is None else np.atleast_1d(float(k)))[None, :]
         out = np.zeros(np.broadcast_shapes(np.shape(x), k.shape))
         # one frame of slack: where the clock's frame count cuts a pause depends on the phase of
         # the frames, so an observed pause may end up to a frame past l_e (not a zero likelihood)
         l_e = self.l_e + 2.0 * self.half
         with np.errstate(divide="ignore", invalid="ignore"):
-            for j in range(int(self.k.max()) + 1):
+            for j in range(int(k.max()) + 1):
                 base = 1.0 - j * l_e / x
                 term = np.where(base > 0, np.maximum(base, 0.0) ** (k - 1), 0.0)
                 out += np.where(j <= k, (-1.0) ** j * special.comb(k, j) * term, 0.0)
@@ -250,7 +250,7 @@ class ObservedLaws:
                 continue
             x = np.linspace(xe[i], hi, 4001)[:, None]
             g = np.exp((kk - 1) * np.log(x) - x / tp - kk * math.log(tp) - special.gammaln(kk))
-            dens = (g * self._all_short(x))[:, i]
+            dens = (g * self._all_short(x, kk))[:, 0]
             first[i] += integrate.trapezoid(x[:, 0] * dens, x[:, 0])
             mass[i] += integrate.trapezoid(dens, x[:, 0])
         return float(self.wk @ (first + (self.shift_k - 2 * self.b) * mass)) / self.pi_p

@@ -112,35 +112,50 @@ def flow_scale(mass: pd.DataFrame, fps: float, *, quiet_mass: float = 0.0) -> Fl
     if fps <= 0:
         raise ParameterError(f"parameter 'fps' must be > 0, got {fps}")
     win = max(2, int(round(WINDOW * fps)))
-    fid = mass["flow_id"].to_numpy()
     m = mass["mass"].to_numpy(float)
-    brk = np.flatnonzero(fid[1:] != fid[:-1]) + 1
-    rates, rows, passages = [], [], []
-    total = 0.0
-    for s, e in zip(np.r_[0, brk], np.r_[brk, len(fid)]):
-        mm = m[s:e]
-        n = (mm.size - 1) // win
-        w = mm[win * np.arange(1, n + 1)] - mm[win * np.arange(n)] if n else np.empty(0)
-        flowing = w > quiet_mass
-        # windows whose neighbours flow too: the edges of a flowing stretch pass only part of a window
-        inside = flowing & np.r_[False, flowing[:-1]] & np.r_[flowing[1:], False]
-        w = w[inside] if inside.any() else w[flowing]
-        rates.append(w)
-        rows.append((fid[s], float(np.mean(w)) * fps / win if w.size else np.nan, int(w.size)))
-        inc = np.diff(mm)
-        total += float(inc[inc > 0].sum())
-        a, b = _runs(inc > 1e-9)
-        # an isolated passage: a short run of rising M between still frames
-        for lo, hi in zip(a, b):
-            if hi - lo <= 6 and lo >= 2 and hi + 2 <= inc.size and not inc[lo - 2:lo].any() and not inc[hi:hi + 2].any():
-                passages.append(mm[hi] - mm[lo])
-    allw = np.concatenate(rates) if rates else np.empty(0)
-    rate = float(np.mean(allw)) * fps / win if allw.size else float("nan")
+    starts, ends, ids = _flows(mass)
+    # windows of win frames from each flow's start (whole windows only), all flows at once
+    nw = np.maximum((ends - starts - 1) // win, 0)
+    owner = np.repeat(np.arange(starts.size), nw)
+    k = np.arange(owner.size) - np.repeat(np.cumsum(nw) - nw, nw)
+    lo = starts[owner] + k * win
+    w = m[lo + win] - m[lo] if owner.size else np.empty(0)
+    flowing = w > quiet_mass
+    # windows whose neighbours flow too: the edges of a flowing stretch pass only part of a window
+    prev = np.r_[False, flowing[:-1]] & (k > 0)
+    nxt = np.r_[flowing[1:], False] & (k < nw[owner] - 1)
+    inside = flowing & prev & nxt
+    has_inside = np.bincount(owner, inside, minlength=starts.size) > 0
+    sel = np.where(has_inside[owner], inside, flowing)
+    n_sel = np.bincount(owner, sel, minlength=starts.size)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rates = np.bincount(owner, np.where(sel, w, 0.0), minlength=starts.size) / n_sel * fps / win
+    rate = float(w[sel].mean()) * fps / win if sel.any() else float("nan")
+    # isolated passages: short runs of rising M between two still frames on either side, in a flow
+    inc = np.diff(m)
+    valid = np.ones(inc.size, bool)
+    valid[ends[:-1] - 1] = False  # the step from one flow to the next
+    total = float(inc[valid & (inc > 0)].sum())
+    a, b = _runs(valid & (inc > 1e-9))
+    f = np.searchsorted(starts, a, side="right") - 1
+    ok = (b - a <= 6) & (a - starts[f] >= 2) & (b + 2 <= ends[f] - 1)
+    a, b = a[ok], b[ok]
+    still = (inc == 0.0)
+    ok = still[a - 1] & still[a - 2] & still[b] & still[b + 1]
+    passages = m[b[ok]] - m[a[ok]]
     # in a dense flow passages merge: the few isolated ones are not single grains
-    measured = len(passages) >= MIN_PASSAGES and sum(passages) >= 0.5 * total
+    measured = passages.size >= MIN_PASSAGES and passages.sum() >= 0.5 * total
     grain = float(np.median(passages)) if measured else 1.0
-    per_flow = pd.DataFrame(rows, columns=["flow_id", "rate", "windows"])
+    per_flow = pd.DataFrame({"flow_id": ids, "rate": rates, "windows": n_sel.astype(int)})
     return FlowScale(rate=rate, grain_mass=grain, grain_mass_measured=measured, per_flow=per_flow)
+
+
+def _flows(mass: pd.DataFrame):
+    """First and one-past-last row of each flow, and its id."""
+    fid = mass["flow_id"].to_numpy()
+    brk = np.flatnonzero(fid[1:] != fid[:-1]) + 1
+    starts = np.r_[0, brk].astype(np.int64)
+    return starts, np.r_[brk, len(fid)].astype(np.int64), fid[starts] if len(fid) else fid[:0]
 
 
 def auto_thresholds(scale: FlowScale, fields=AUTO_FIELDS) -> dict:
@@ -169,22 +184,16 @@ def small_burst_share(mass: pd.DataFrame, definition) -> float:
     never restarts a flow, so its mass counts as zero flow (or is left in a pause)."""
     from ..events import flow_rate
 
-    fid = mass["flow_id"].to_numpy()
     m = mass["mass"].to_numpy(float)
-    brk = np.flatnonzero(fid[1:] != fid[:-1]) + 1
-    small = total = 0.0
-    for s, e in zip(np.r_[0, brk], np.r_[brk, len(fid)]):
-        mm = m[s:e]
-        if mm.size < 6:
-            continue
-        w = flow_rate(mm, definition.fps)
-        a, b = _runs(np.nan_to_num(w, nan=0.0) >= definition.w_zero)
-        for lo, hi in zip(a, b):
-            burst = mm[min(hi + 1, mm.size - 1)] - mm[max(lo - 2, 0)]
-            if burst > 0:
-                total += burst
-                if burst < definition.min_flow_mass * (1.0 - 1e-6):
-                    small += burst
+    starts, ends, _ = _flows(mass)
+    w = flow_rate(m, definition.fps, offsets=np.r_[starts, m.size])
+    w[np.repeat(ends - starts < 6, ends - starts)] = np.nan  # too short for a burst and its frames
+    a, b = _runs(np.nan_to_num(w, nan=0.0) >= definition.w_zero)
+    # each burst's mass over its frames and the window's reach (two frames before, one after)
+    burst = m[np.minimum(b + 1, m.size - 1)] - m[np.maximum(a - 2, 0)]
+    burst = burst[burst > 0]
+    total = float(burst.sum())
+    small = float(burst[burst < definition.min_flow_mass * (1.0 - 1e-6)].sum())
     return small / total if total > 0 else 0.0
 
 
