@@ -462,6 +462,13 @@ def segment(series, segmentation: Segmentation | None = None, *, fps: float | No
     """
     definition = resolve_segmentation(segmentation, fps=fps, w_zero=w_zero, min_pause=min_pause,
                                       end_quiet=end_quiet, min_flow_mass=min_flow_mass)
+    return segment_with_ends(series, definition, flow_id=flow_id, offsets=offsets, source=source)[0]
+
+
+def segment_with_ends(series, definition: Segmentation, *, flow_id=None, offsets=None,
+                      source: str = "series") -> tuple[pd.DataFrame, dict]:
+    """:func:`segment`, and ``{flow_id: frame}`` at which each flow is over (-1: censored), from
+    the same pass of the kernel (private use: the pipeline's check for motion after a clog)."""
     seg = definition.settings()
     mass, offs, ids = _as_series_list(series, flow_id, offsets, source)
     def where(pos):
@@ -471,13 +478,15 @@ def segment(series, segmentation: Segmentation | None = None, *, fps: float | No
     reject_rows(~np.isfinite(mass), where)
     n = offs.size - 1
     if n == 0:
-        return with_event_definition(validate_events(empty_events(censored=True), source=source), definition)
+        return with_event_definition(validate_events(empty_events(censored=True), source=source), definition), {}
     mass = np.ascontiguousarray(mass)
     parts = []
+    over = np.zeros(n, np.int64)
     for lo in range(0, n, _SEG_CHUNK):
         hi = min(n, lo + _SEG_CHUNK)
         off = offs[lo:hi + 1]
-        nseg, st, ln, ms, cens = _segment_arrays(mass[off[0]:off[-1]], off - off[0], seg, _SEG_ROWS)
+        nseg, st, ln, ms, cens = _segment_arrays(mass[off[0]:off[-1]], off - off[0], seg, _SEG_ROWS,
+                                                 used_out=over[lo:hi])
         extra = {}
         for i in np.flatnonzero(nseg > _SEG_ROWS):
             # a flow with more segments than the buffer holds: segment it again with room enough
@@ -486,7 +495,7 @@ def segment(series, segmentation: Segmentation | None = None, *, fps: float | No
             extra[int(i)] = (one[1], one[2], one[3])
         parts.append(_events_from_arrays(0, nseg, st, ln, ms, cens, seg["fps"], extra=extra, flow_ids=ids[lo:hi]))
     out = parts[0] if len(parts) == 1 else pd.concat(parts, ignore_index=True)
-    return with_event_definition(out, definition)
+    return with_event_definition(out, definition), dict(zip(ids.tolist(), over.tolist()))
 
 
 #: Flows segmented together, and segment rows kept per flow before a flow is segmented again alone.

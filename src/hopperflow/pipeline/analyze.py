@@ -103,6 +103,12 @@ def mass_to_events(mass: pd.DataFrame, *, segmentation=None, fps: float | None =
     """
     definition = _events.resolve_segmentation(segmentation, fps=fps, w_zero=w_zero, min_pause=min_pause,
                                               end_quiet=end_quiet, min_flow_mass=min_flow_mass)
+    return _mass_to_events(mass, definition, outlet_width=outlet_width, source=source)[0]
+
+
+def _mass_to_events(mass, definition, *, outlet_width=None, source="mass"):
+    """:func:`mass_to_events` and the frame at which each flow is over, ``{flow_id: frame}``
+    (-1: censored), from the same pass of the segmenter."""
     fid = mass["flow_id"].to_numpy()
     fr = mass["frame"].to_numpy()
     same = fid[1:] == fid[:-1]
@@ -111,13 +117,13 @@ def mass_to_events(mass: pd.DataFrame, *, segmentation=None, fps: float | None =
         # already grouped by flow with consecutive frames: hand the arrays over without a sort
         starts = np.flatnonzero(np.r_[True, ~same])
         offsets = np.r_[starts, len(fid)].astype(np.int64)
-        ev = _events.segment(np.ascontiguousarray(mass["mass"].to_numpy(float)), definition, offsets=offsets,
-                             flow_id=fid[starts], source=source)
+        ev, over = _events.segment_with_ends(np.ascontiguousarray(mass["mass"].to_numpy(float)), definition,
+                                             offsets=offsets, flow_id=fid[starts], source=source)
     else:
-        ev = _events.segment(mass[["flow_id", "frame", "mass"]], definition, source=source)
+        ev, over = _events.segment_with_ends(mass[["flow_id", "frame", "mass"]], definition, source=source)
     if outlet_width is not None:
         ev["outlet_width"] = float(outlet_width)
-    return ev
+    return ev, over
 
 
 def analyze_mass(mass: pd.DataFrame, *, segmentation=None, starts: dict | None = None, split: bool = False,
@@ -189,9 +195,10 @@ def analyze_mass(mass: pd.DataFrame, *, segmentation=None, starts: dict | None =
     if len(trimmed) == 0:
         reasons = "; ".join(list(report.skipped.values())[:3])
         raise _no_flow_error(source, reasons)
-    ev = mass_to_events(trimmed, segmentation=definition, outlet_width=outlet_width, source=source)
+    ev, over = _mass_to_events(trimmed, definition, outlet_width=outlet_width, source=source)
     if not split:
-        _warn_motion_after_clog(trimmed, ev, definition, tol=start_tol, report=report, source=source, strict=strict)
+        _warn_motion_after_clog(trimmed, ev, over, definition, tol=start_tol, report=report, source=source,
+                                strict=strict)
     settings = {**definition.settings(), "start_tol": start_tol, "event_definition": definition.as_dict(),
                 "outlet_width_dl": outlet_width}
     return Analysis(events=ev, mass=trimmed, report=report, meta=None, settings=settings, scale=scale)
@@ -328,9 +335,9 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
     if len(mass) == 0:
         reasons = "; ".join(list(report.skipped.values())[:3])
         raise _no_flow_error(source, reasons)
-    ev = mass_to_events(mass, segmentation=definition, outlet_width=round(meta.outlet_width_dl, 4), source=source)
+    ev, over = _mass_to_events(mass, definition, outlet_width=round(meta.outlet_width_dl, 4), source=source)
     if not split:
-        _warn_motion_after_clog(mass, ev, definition, tol=start_tol, report=report, source=source,
+        _warn_motion_after_clog(mass, ev, over, definition, tol=start_tol, report=report, source=source,
                                 strict=on_error == "raise")
     settings = {**definition.settings(), "start_tol": start_tol, "outlet_width_dl": meta.outlet_width_dl,
                 "event_definition": definition.as_dict()}
@@ -338,7 +345,7 @@ def analyze_tracks(tracks, meta: TrackMetadata, *, starts: dict | None = None, c
                     scale=scale)
 
 
-def _warn_motion_after_clog(mass, ev, definition, *, tol, report, source, strict=False):
+def _warn_motion_after_clog(mass, ev, over_at, definition, *, tol, report, source, strict=False):
     """Report the flows whose series moves again after the flow is over (an uncut recording): the
     segmentation leaves that part out, and nothing is dropped without a word."""
     fps, w_zero = definition.fps, definition.w_zero
@@ -346,11 +353,11 @@ def _warn_motion_after_clog(mass, ev, definition, *, tol, report, source, strict
     brk = np.flatnonzero(fid[1:] != fid[:-1]) + 1
     m = mass["mass"].to_numpy(float)
     starts = np.r_[0, brk]
-    done = _events.over_frames(m, definition, offsets=np.r_[starts, len(fid)])
     clog_at = _events.flow_ends(ev, kind="flow") if len(ev) else pd.Series(dtype=float)
     t = mass["t"].to_numpy(float) if "t" in mass.columns else None
-    for s, e, d in zip(starts, np.r_[brk, len(fid)], done):
+    for s, e in zip(starts, np.r_[brk, len(fid)]):
         f = _py(fid[s])
+        d = over_at.get(f, -1)
         if d < 0:
             continue
         over = s + int(d)
