@@ -267,3 +267,52 @@ def test_joint_outlets_recover_the_law_and_no_slope(bank):
             lo, hi = s["outlets"][f"{d:g}"][name]["ci90"]
             assert lo <= truth[name] <= hi, (d, name, lo, truth[name], hi)
     assert "answer" in s and s["reference_outlet"] == 3.86
+
+
+def test_robust_likelihood_takes_up_a_feature_the_model_does_not_make(bank):
+    """Four held-out bank datasets, once as simulated and once with the share of short pauses moved
+    10 standard deviations (a feature no parameter makes, as the virtual hopper's pauses): the plain
+    likelihood is dragged (truths leave their 90% intervals), the robust one flags that feature and
+    it, keeps the truths about as well as the plain likelihood on the clean data, and rarely flags a
+    feature of the clean data."""
+    from hopperflow.fit.emulator import fit_emulator
+    from hopperflow.fit.features import FEATURES
+    from hopperflow.fit.infer import Observation, likelihood_moments, sample_posterior
+    from hopperflow.fit.robust import adjustment_summary
+
+    prior = bank.prior
+    rng = np.random.default_rng(2026)
+    test = rng.choice(bank.n_points, 100, replace=False)[:4]
+    train = np.setdiff1d(np.arange(bank.n_points), test)
+    em = fit_emulator(prior.to_unit(bank.theta[train]), bank.mean[train], bank.cov[train], bank.n[train])
+    k = FEATURES.index("short_pauses")
+    misses = {"plain clean": 0, "plain shifted": 0, "robust clean": 0, "robust shifted": 0}
+    false_flags = 0
+    for j in test:
+        tu = prior.to_unit(bank.theta[j:j + 1])
+        clean = Observation(FEATURES, bank.mean[j], bank.cov[j], bank.n[j].astype(float), bank.definition)
+        _, c = likelihood_moments(em, clean, tu)
+        mean = bank.mean[j].copy()
+        mean[k] += 10.0 * np.sqrt(c[0, k, k])
+        shifted = Observation(FEATURES, mean, bank.cov[j], bank.n[j].astype(float), bank.definition)
+        for label, obs in (("clean", clean), ("shifted", shifted)):
+            for robust in (False, True):
+                chain, _, _ = sample_posterior(obs, em, prior, n_steps=1000, seed=1, check_prior=False, robust=robust)
+                flat = chain.reshape(-1, chain.shape[-1])
+                lo, hi = np.quantile(flat[:, :prior.dim], [0.05, 0.95], axis=0)
+                misses[f"{'robust' if robust else 'plain'} {label}"] += int(np.sum((tu[0] < lo) | (tu[0] > hi)))
+                if robust:
+                    flagged = {n for n, a in adjustment_summary(chain[..., prior.dim:], FEATURES).items()
+                               if a["misfit"]}
+                    if label == "shifted":
+                        assert "short_pauses" in flagged, (j, flagged)
+                        false_flags += len(flagged - {"short_pauses"})
+                    else:
+                        false_flags += len(flagged)
+    print("misses of 28 intervals:", misses, "false flags of 92:", false_flags)
+    # measured: plain 4 clean, 12 shifted; robust 1 clean, 5 shifted; 2 false flags (a well-made
+    # feature's 90% interval of its adjustment excludes 0 about 2% of the time under the sparse prior)
+    assert misses["plain shifted"] >= misses["plain clean"] + 5
+    assert misses["robust shifted"] <= misses["plain clean"] + 2
+    assert misses["robust shifted"] <= misses["plain shifted"] - 5
+    assert false_flags <= 4

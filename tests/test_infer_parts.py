@@ -774,3 +774,38 @@ def test_cli_out_folder_of_other_files(cli_inputs, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and len(_lines(err)) == 1 and "other files" in err
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+
+
+def test_cli_robust_writes_the_adjustments(cli_inputs, capsys):
+    import json
+
+    rc, out = _infer(cli_inputs, cli_inputs["events"], "--robust", out_name="robust")
+    assert rc == 0, capsys.readouterr().err
+    s = json.loads((out / "summary.json").read_text())
+    assert "robust" in s["method"]
+    assert set(s["adjustments"]) == set(s["features"])
+    for a in s["adjustments"].values():
+        lo, hi = a["ci90"]
+        assert lo <= a["median"] <= hi and a["misfit"] == (lo > 0 or hi < 0)
+
+
+def test_cli_robust_with_outlets_is_refused(cli_inputs, capsys):
+    ev = cli_inputs["events"]
+    rc, out = _infer(cli_inputs, ev, ev, "--outlet", "3.0", "--outlet", "4.0", "--robust", out_name="rob2")
+    _one_line_error(capsys, rc, out, "--robust")
+
+
+def test_robust_prior_of_the_adjustments_integrates_to_one_and_is_laplace():
+    """The sampler's coordinate v maps to Gamma = tan(pi (v - 1/2)); under the density
+    exp(log_prior_unit(v)) on (0, 1), Gamma must be Laplace(0, SCALE): its CDF checked at points."""
+    from scipy.integrate import quad
+
+    from hopperflow.fit.robust import SCALE, gamma_of_unit, log_prior_unit, unit_of_gamma
+
+    dens = lambda v: float(np.exp(log_prior_unit(np.array([[v]])))[0])  # noqa: E731
+    assert quad(dens, 0.0, 1.0, points=[0.5], limit=200)[0] == pytest.approx(1.0, abs=1e-6)
+    for g in (-2.0, -0.3, 0.4, 1.5):
+        cdf = quad(dens, 0.0, float(unit_of_gamma(g)), points=[0.5] if g > 0 else None, limit=200)[0]
+        laplace = 0.5 * np.exp(g / SCALE) if g < 0 else 1.0 - 0.5 * np.exp(-g / SCALE)
+        assert cdf == pytest.approx(laplace, abs=1e-6)
+    assert gamma_of_unit(unit_of_gamma(np.array([-7.0, 0.0, 3.0]))) == pytest.approx([-7.0, 0.0, 3.0])

@@ -39,8 +39,12 @@ def to_inference_data(result):
     names = list(result.prior.names) + ["switching", "p_fast"]
     attrs = {"event_definition": json.dumps(result.summary["event_definition"]), "method": result.summary["method"],
              "prior": json.dumps(result.prior.as_dict()), "inference_library": "hopperflow"}
-    return az.from_dict(posterior={n: arr(n) for n in names}, log_likelihood={"features": arr("log_likelihood")},
-                        attrs=attrs)
+    with warnings.catch_warnings():
+        # an ensemble sampler has more walkers (ArviZ's chains) than kept draws, which ArviZ takes for
+        # a transposed array; the shape here is (walker, draw) by construction
+        warnings.filterwarnings("ignore", message="More chains", category=UserWarning)
+        return az.from_dict(posterior={n: arr(n) for n in names}, log_likelihood={"features": arr("log_likelihood")},
+                            attrs=attrs)
 
 
 def _page(result, figures: list) -> str:
@@ -73,6 +77,16 @@ def _page(result, figures: list) -> str:
     figs = "".join(f"<figure><img alt='{html.escape(f.name)}' src='data:image/png;base64,"
                    f"{base64.b64encode(f.png).decode()}'><figcaption>{html.escape(f.caption)}</figcaption></figure>"
                    for f in figures)
+    adj = ""
+    if s.get("adjustments"):
+        arow = "".join(f"<tr><td class='key'>{html.escape(k)}</td><td>{_fmt(a['median'])}</td><td>{_fmt(a['ci90'])}</td>"
+                       f"<td class='{'disagree' if a['misfit'] else 'agree'}'>{'no' if a['misfit'] else 'yes'}</td></tr>"
+                       for k, a in s["adjustments"].items())
+        adj = ("<h2>Features the model makes (robust likelihood)</h2><table><thead><tr><th class='key'>feature</th>"
+               "<th>adjustment (sd)</th><th>90% interval</th><th>made by the model</th></tr></thead>"
+               f"<tbody>{arow}</tbody></table><p class='note'>Each feature's mean may move by an adjustment, in "
+               "standard deviations of the likelihood, with a sparse Laplace(0, 0.5) prior (Frazier &amp; Drovandi "
+               "2021): an interval that excludes 0 (orange) names a feature no parameter makes.</p>")
     meta = "".join(f"<tr><td class='key'>{html.escape(k)}</td><td>{html.escape(json.dumps(_clean(s[k])))}</td></tr>"
                    for k in ("event_definition", "method", "n_simulations", "seconds", "n_flows", "n_flows_with_mass",
                              "features", "prior", "stages"))
@@ -88,7 +102,7 @@ def _page(result, figures: list) -> str:
 <p class="note">contraction: 1 - posterior variance / prior variance (yellow: below 0.1, the data hardly
 constrain it). Largest posterior correlations of the log parameters:</p><ul class="note">{corr}</ul>
 <p class="note">Warnings:</p><ul class="note">{warn}</ul>
-<h2>Posterior-predictive checks</h2>
+{adj}<h2>Posterior-predictive checks</h2>
 <table><thead><tr><th class="key">statistic</th><th>data (mean)</th><th>predicted 90%</th><th>p-value</th></tr></thead>
 <tbody>{''.join(prow)}</tbody></table>
 <p class="note">p-value: the share of datasets simulated from posterior draws that lie at least as far from

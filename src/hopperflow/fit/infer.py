@@ -156,19 +156,22 @@ def observe(events, mass=None, *, definition=None) -> Observation:
     return Observation(tuple(names), mean, cov, n.astype(float), definition, complete, w)
 
 
-def log_likelihood(em: Emulator, obs: Observation, u: np.ndarray) -> np.ndarray:
-    """The synthetic log-likelihood of ``obs`` at points ``u`` of the prior's unit cube (vectorised)."""
-    u = np.atleast_2d(u)
-    mean, cov1, err = em.predict(u)
+def likelihood_moments(em, obs: Observation, u: np.ndarray):
+    """The likelihood's mean (n, F) and covariance (n, F, F) of ``obs``'s feature means at points ``u``
+    of the prior's unit cube: the emulated per-flow covariance over the data's flows plus the
+    emulator's own error."""
+    mean, cov1, err = em.predict(np.atleast_2d(u))
     idx = obs.index(em.names)
-    m = mean[:, idx]
-    c = cov1[:, idx][:, :, idx] * obs.scale()[None] + err[:, idx][:, :, idx]
-    d = obs.mean[None, :] - m
+    return mean[:, idx], cov1[:, idx][:, :, idx] * obs.scale()[None] + err[:, idx][:, :, idx]
+
+
+def gaussian_log_likelihood(d: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """log N(d; 0, c) of residuals ``d`` (n, F) under covariances ``c`` (n, F, F); -inf where ``c`` is not one."""
     try:
         chol = np.linalg.cholesky(c)
     except np.linalg.LinAlgError:
-        out = np.full(u.shape[0], -np.inf)
-        for i in range(u.shape[0]):
+        out = np.full(d.shape[0], -np.inf)
+        for i in range(d.shape[0]):
             try:
                 out[i] = _one(c[i], d[i])
             except np.linalg.LinAlgError:
@@ -176,8 +179,14 @@ def log_likelihood(em: Emulator, obs: Observation, u: np.ndarray) -> np.ndarray:
         return out
     z = np.linalg.solve(chol, d[:, :, None])[:, :, 0]
     logdet = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
-    ll = -0.5 * (np.sum(z**2, axis=1) + logdet + idx.size * math.log(2 * math.pi))
+    ll = -0.5 * (np.sum(z**2, axis=1) + logdet + d.shape[1] * math.log(2 * math.pi))
     return np.where(np.isfinite(ll), ll, -np.inf)
+
+
+def log_likelihood(em: Emulator, obs: Observation, u: np.ndarray) -> np.ndarray:
+    """The synthetic log-likelihood of ``obs`` at points ``u`` of the prior's unit cube (vectorised)."""
+    m, c = likelihood_moments(em, obs, u)
+    return gaussian_log_likelihood(obs.mean[None, :] - m, c)
 
 
 def _one(c, d):
@@ -253,25 +262,38 @@ def _start(logp, prior: Prior, n_walkers: int, seed: int, n_try: int = 4096):
 
 
 def sample_posterior(obs: Observation, em, prior: Prior, *, n_walkers: int = 32, n_steps: int = 2500, seed: int = 0,
-                     check_prior: bool = True):
+                     check_prior: bool = True, robust: bool = False):
     """Posterior draws in the prior's unit cube under the emulated likelihood: ``(chain, logl, info)``,
     chain of shape (kept steps, walkers, dim), the first 40% of the steps discarded and the rest
-    thinned by half the largest autocorrelation time."""
-    s_start, s_mcmc = (int(x.generate_state(1)[0]) for x in np.random.SeedSequence(seed).spawn(2))
+    thinned by half the largest autocorrelation time.  With ``robust`` the chain holds one more
+    coordinate per feature, its mean adjustment (:mod:`hopperflow.fit.robust`), and ``logl`` is the
+    adjusted log-likelihood."""
+    from .robust import log_posterior_function, log_prior_unit, start_adjustments
 
-    def logp(u):
+    s_start, s_mcmc, s_adj = (int(x.generate_state(1)[0]) for x in np.random.SeedSequence(seed).spawn(3))
+    f = log_posterior_function(obs, prior.dim, robust)
+
+    def plain(u):
         return log_likelihood(em, obs, u)
 
-    start, u_best, ll_best = _start(logp, prior, n_walkers, s_start)
+    dim = prior.dim + (len(obs.names) if robust else 0)
+    n_walkers = max(n_walkers, 2 * dim + 2)
+    start, u_best, ll_best = _start(plain, prior, n_walkers, s_start)
     if not np.isfinite(ll_best):
         raise ConvergenceError("the likelihood is not finite anywhere in the prior: the emulator failed")
-    chain, logl, acc, tau = _sample(logp, prior.dim, start, n_walkers=n_walkers, n_steps=n_steps,
+    if robust:
+        start = np.column_stack([start, start_adjustments(em, obs, start, np.random.default_rng(s_adj))])
+    chain, logl, acc, tau = _sample(lambda u: f(em, u), dim, start, n_walkers=n_walkers, n_steps=n_steps,
                                     burn=int(0.4 * n_steps), seed=s_mcmc)
-    # at the posterior's best point: the best of the start is far from a sharp mode
-    misfit = _misfit(prior, em, obs, chain, logl) if check_prior else None
+    if robust:
+        logl = logl - log_prior_unit(chain[..., prior.dim:])
+    # at the posterior's best point: the best of the start is far from a sharp mode; the robust
+    # likelihood's adjustments take a misfit up instead (and report it)
+    misfit = _misfit(prior, em, obs, chain, logl) if check_prior and not robust else None
     if misfit:
-        raise ParameterError(f"the prior excludes the data: {misfit}")
-    return chain, logl, {"acceptance": acc, "autocorr_steps": [float(t) for t in tau]}
+        raise ParameterError(f"the prior excludes the data: {misfit}; if the model cannot make some feature, "
+                             "--robust adjusts it")
+    return chain, logl, {"acceptance": acc, "autocorr_steps": [float(t) for t in tau], "walkers": int(n_walkers)}
 
 
 @dataclass
@@ -462,7 +484,7 @@ def _misfit(prior: Prior, em: Emulator, obs: Observation, chain: np.ndarray, log
 def infer(events, mass=None, *, prior: Prior | None = None, bank=None, definition=None, refine: bool = True,
           n_local: int = 80, ppc: bool = True, n_ppc: int = 40, n_walkers: int = 32, n_steps: int = 2500,
           seed: int = 0, scheduler: str | None = None, n_workers: int = 2, serial: bool = False,
-          work=None, progress: bool = False, check_prior: bool = True) -> InferenceResult:
+          work=None, progress: bool = False, check_prior: bool = True, robust: bool = False) -> InferenceResult:
     """A posterior over x0, tau0, delta_tilde, eps, r0, r1 (and Psi's a) from event tables.
 
     Parameters
@@ -503,6 +525,11 @@ def infer(events, mass=None, *, prior: Prior | None = None, bank=None, definitio
         probability of its features below 1e-9: the prior, or the model, excludes them).  With
         False the posterior is computed anyway, with a warning, and the predictive checks say where
         the model fails.
+    robust : bool
+        A robust synthetic likelihood (:mod:`hopperflow.fit.robust`, Frazier & Drovandi 2021): every
+        feature has a mean adjustment with a sparse prior, so that a feature the model cannot make
+        stops pulling the parameters; ``summary["adjustments"]`` names the features it does not
+        make.  For data the model does not fit; the calibration was measured without it.
 
     Returns
     -------
@@ -532,8 +559,8 @@ def infer(events, mass=None, *, prior: Prior | None = None, bank=None, definitio
                "flows_per_point": int(np.median(bk.n[:, 0]))}]
 
     chain, logl, info = sample_posterior(obs, em, prior, n_walkers=n_walkers, n_steps=n_steps, seed=s_start,
-                                         check_prior=check_prior)
-    misfit = None if check_prior else _misfit(prior, em, obs, chain, logl)
+                                         check_prior=check_prior, robust=robust)
+    misfit = None if check_prior or robust else _misfit(prior, em, obs, chain, logl)
     stages[-1].update(info)
     burn = int(0.4 * n_steps)
     method = ("emulated Gaussian synthetic likelihood of per-flow features (a polynomial emulator fitted to a "
@@ -543,10 +570,17 @@ def infer(events, mass=None, *, prior: Prior | None = None, bank=None, definitio
             chain, logl, info, n_new = _refine(prior, obs, em, chain, n_local=n_local, seed=s_local, seed_mcmc=s_b,
                                                n_walkers=n_walkers, n_steps=n_steps, burn=burn, work=work or tmp,
                                                scheduler=scheduler, n_workers=n_workers, serial=serial,
-                                               progress=progress)
+                                               progress=progress, robust=robust)
         stages.append(info)
         n_sims += n_new
         method += "; refined by a local emulator of simulations at the data's size placed on the first posterior"
+    if robust:
+        from .robust import adjustment_summary
+
+        adjustments = adjustment_summary(chain[..., prior.dim:], obs.names)
+        chain = chain[..., :prior.dim]
+        method = method.replace("Gaussian synthetic likelihood", "robust (mean-adjusted, Frazier & Drovandi 2021) "
+                                "Gaussian synthetic likelihood")
     flat = chain.reshape(-1, prior.dim)
     theta = prior.from_unit(flat)
     n_keep, n_w = chain.shape[0], chain.shape[1]
@@ -557,6 +591,8 @@ def infer(events, mass=None, *, prior: Prior | None = None, bank=None, definitio
     draws.insert(0, "chain", np.tile(np.arange(n_w), n_keep))
     draws["log_likelihood"] = logl.reshape(-1)
     summary = posterior_summary(draws, prior, seed=seed)
+    if robust:
+        summary["adjustments"] = adjustments
     checks = None
     if ppc:
         from .ppc import posterior_predictive
@@ -584,6 +620,10 @@ def infer(events, mass=None, *, prior: Prior | None = None, bank=None, definitio
     })
     if misfit:
         warn.append(f"the model does not fit these data: {misfit}")
+    if robust and any(a["misfit"] for a in adjustments.values()):
+        warn.append("the model does not make the features " + ", ".join(
+            f"{k} ({a['median']:+.1f} sd)" for k, a in adjustments.items() if a["misfit"])
+            + ": their means were adjusted (summary.json: adjustments)")
     for w in warn:
         warnings.warn(w, stacklevel=2)
     return InferenceResult(draws, summary, prior, obs, checks)
@@ -615,11 +655,13 @@ class LocalEmulator:
 
 
 def _refine(prior, obs, em, chain, *, n_local, seed, seed_mcmc, n_walkers, n_steps, burn, work, scheduler,
-            n_workers, serial, progress):
+            n_workers, serial, progress, robust=False):
     """Simulate at the data's size around the first posterior, fit a local emulator, sample again."""
+    from .robust import log_posterior_function
     from .simcache import SimTask, run_simulations
 
-    flat = chain.reshape(-1, prior.dim)
+    f = log_posterior_function(obs, prior.dim, robust)
+    flat = chain.reshape(-1, chain.shape[-1])[:, :prior.dim]
     mu = flat.mean(axis=0)
     cov = np.cov(flat.T) + np.eye(prior.dim) * 1e-8
     rng = np.random.default_rng(seed)
@@ -641,18 +683,22 @@ def _refine(prior, obs, em, chain, *, n_local, seed, seed_mcmc, n_walkers, n_ste
     limit = float(np.quantile(np.einsum("ij,jk,ik->i", design - mu, prec, design - mu), 0.9))
 
     def logp(u):
-        d = u - mu
+        d = u[:, :prior.dim] - mu
         inside = np.einsum("ij,jk,ik->i", d, prec, d) <= limit
-        out = log_likelihood(em, obs, u)
+        out = f(em, u)
         if inside.any():
-            out[inside] = log_likelihood(local, obs, u[inside])
+            out[inside] = f(local, u[inside])
         return out
 
     start = chain[-1]
-    chain2, logl2, acc, tau = _sample(logp, prior.dim, start, n_walkers=n_walkers, n_steps=n_steps, burn=burn,
+    chain2, logl2, acc, tau = _sample(logp, chain.shape[-1], start, n_walkers=start.shape[0], n_steps=n_steps, burn=burn,
                                       seed=seed_mcmc)
-    inside = float(np.mean(np.einsum("ij,jk,ik->i", chain2.reshape(-1, prior.dim) - mu, prec,
-                                     chain2.reshape(-1, prior.dim) - mu) <= limit))
+    d2 = chain2.reshape(-1, chain2.shape[-1])[:, :prior.dim] - mu
+    inside = float(np.mean(np.einsum("ij,jk,ik->i", d2, prec, d2) <= limit))
+    if robust:
+        from .robust import log_prior_unit
+
+        logl2 = logl2 - log_prior_unit(chain2[..., prior.dim:])
     info = {"stage": "local", "simulations": n_local, "flows_per_simulation": n_flows, "emulator_degree": local.degree,
             "acceptance": acc, "autocorr_steps": [float(t) for t in tau], "share_inside_design": inside}
     return chain2, logl2, info, n_local
