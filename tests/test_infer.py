@@ -53,7 +53,7 @@ def preset_data(tmp_path_factory):
 def test_summary_contract_and_outputs(preset_data, tmp_path, capsys):
     out = tmp_path / "post"
     rc = main(["infer", str(preset_data / "events.parquet"), "--mass", str(preset_data / "mass.parquet"),
-               "--out", str(out), "--serial", "--local", "24", "--ppc-draws", "8", "--steps", "800",
+               "--out", str(out), "--serial", "--refine", "--local", "24", "--ppc-draws", "8", "--steps", "800",
                "--no-progress", "--json"])
     assert rc == 0
     printed = json.loads(capsys.readouterr().out)
@@ -192,20 +192,22 @@ def _reference_events(switching_tau_f: float, n: int, seed: int):
 def test_recovery_at_two_switching_speeds(bank):
     """Data made by the numpy reference simulator at (r0 + r1) tau_F = 3 and 30.
 
-    The amortised posterior (the bank's emulator, ``refine=False``) meets the issue's target: every
-    truth inside its 90% interval at both speeds, and the two switching intervals apart. The refined
-    posterior (the default) keeps the switching intervals apart and misses at most 3 of its 14
+    The default at this size (5,000 flows, the bank's own) is the amortised posterior, whose
+    calibration is measured; it meets the issue's target: every truth inside its 90% interval at
+    both speeds, and the two switching intervals apart. The refined posterior (``refine=True``, the
+    default for larger datasets) keeps the switching intervals apart and misses at most 3 of its 14
     intervals (a calibrated posterior misses more with probability 0.044): its local emulator of 60
     simulations misses 3 here (r0 and r1 at the slow speed, delta_tilde at the fast one;
     docs/inference.md)."""
     from hopperflow.fit.infer import infer
 
     prior = bank.prior
-    for refine in (False, True):
+    for refine in (None, True):
         intervals, misses = [], []
         for speed, seed in ((3.0, 31), (30.0, 32)):
             q, ev = _reference_events(speed, 5000, seed)
             post = infer(ev, bank=bank, ppc=False, refine=refine, n_local=60, n_steps=2000, seed=seed, n_workers=2)
+            assert post.summary["stages"][0]["refine"]["run"] is bool(refine)
             truth = dict(zip(prior.names, prior.theta_of(q)))
             for name in prior.names:
                 lo, hi = post.summary["parameters"][name]["ci90"]
@@ -223,7 +225,7 @@ def test_killed_run_resumes_to_the_same_posterior(preset_data, tmp_path):
     from test_kill import _kill_env, _run
 
     def argv(out):
-        return ["infer", preset_data / "events.parquet", "--out", out, "--serial", "--local", 20, "--ppc-draws", 5,
+        return ["infer", preset_data / "events.parquet", "--out", out, "--serial", "--refine", "--local", 20, "--ppc-draws", 5,
                 "--steps", 300, "--seed", 4, "--no-progress", "--work", out.parent / f"{out.name}-work"]
 
     ref = tmp_path / "ref"

@@ -22,8 +22,9 @@ from ._common import echo_json, echo_table, progress_option, workers_option
               help="Prior bounds, TOML (docs/inference.md); default: the shipped prior.")
 @click.option("--bank", "bank_path", type=click.Path(), default=None,
               help="Simulation bank folder: read, or built there when empty (resumable); default: the shipped bank.")
-@click.option("--refine/--no-refine", default=True, show_default=True,
-              help="Refine with local simulations at the data's size.")
+@click.option("--refine/--no-refine", default=None,
+              help="Refine with local simulations at the data's size [default: when the data have more flows than "
+                   "the bank's datasets].")
 @click.option("--ppc/--no-ppc", default=True, show_default=True, help="Run the posterior-predictive checks.")
 @click.option("--ppc-draws", type=click.IntRange(min=5), default=40, show_default=True,
               help="Posterior draws simulated for the checks.")

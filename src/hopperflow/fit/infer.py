@@ -11,9 +11,9 @@ likelihood*:
    the covariance;
 3. the posterior under the prior (:mod:`hopperflow.fit.prior`) is sampled with the affine-invariant
    ensemble sampler of emcee;
-4. (``refine``) new simulations at the data's size are placed where that posterior lies, a local
-   emulator is fitted to them and the posterior sampled again, so that the emulator's error no
-   longer limits a large dataset;
+4. (``refine``, by default for datasets larger than the bank's) new simulations at the data's size
+   are placed where that posterior lies, a local emulator is fitted to them and the posterior
+   sampled again, so that the emulator's error no longer limits a large dataset;
 5. posterior-predictive checks (:mod:`hopperflow.fit.ppc`) simulate whole datasets from posterior
    draws and compare them with the data, statistic by statistic.
 
@@ -481,7 +481,7 @@ def _misfit(prior: Prior, em: Emulator, obs: Observation, chain: np.ndarray, log
             f"{obs.mean[j]:.4g} ({z[j]:+.1f} standard errors){where} (--prior PRIOR.toml)")
 
 
-def infer(events, mass=None, *, prior: Prior | None = None, bank=None, definition=None, refine: bool = True,
+def infer(events, mass=None, *, prior: Prior | None = None, bank=None, definition=None, refine: bool | None = None,
           n_local: int = 80, ppc: bool = True, n_ppc: int = 40, n_walkers: int = 32, n_steps: int = 2500,
           seed: int = 0, scheduler: str | None = None, n_workers: int = 2, serial: bool = False,
           work=None, progress: bool = False, check_prior: bool = True, robust: bool = False) -> InferenceResult:
@@ -500,8 +500,11 @@ def infer(events, mass=None, *, prior: Prior | None = None, bank=None, definitio
         is read, or built there when empty (resumable).
     definition : Segmentation, optional
         For tables that do not record theirs.
-    refine : bool
-        Run the local refinement stage (module docstring, step 4).
+    refine : bool, optional
+        Run the local refinement stage (module docstring, step 4).  Default: when the data have more
+        complete flows than each of the bank's datasets.  At the bank's size the amortised posterior
+        is the one whose calibration is measured (docs/inference.md, "Honesty, measured"); beyond it
+        the bank's emulator error, not the data, would set the width.
     n_local : int
         Simulations of the refinement stage.
     ppc : bool
@@ -565,6 +568,10 @@ def infer(events, mass=None, *, prior: Prior | None = None, bank=None, definitio
     burn = int(0.4 * n_steps)
     method = ("emulated Gaussian synthetic likelihood of per-flow features (a polynomial emulator fitted to a "
               "simulation bank), sampled with emcee")
+    flows_per_point = int(np.median(bk.n[:, 0]))
+    if refine is None:
+        refine = obs.n_flows > flows_per_point
+    stages[-1]["refine"] = {"run": bool(refine), "data_flows": int(obs.n_flows), "bank_flows_per_point": flows_per_point}
     if refine:
         with tempfile.TemporaryDirectory(prefix="hopperflow-infer-") as tmp:
             chain, logl, info, n_new = _refine(prior, obs, em, chain, n_local=n_local, seed=s_local, seed_mcmc=s_b,
