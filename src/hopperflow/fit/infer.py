@@ -17,6 +17,9 @@ likelihood*:
 5. posterior-predictive checks (:mod:`hopperflow.fit.ppc`) simulate whole datasets from posterior
    draws and compare them with the data, statistic by statistic.
 
+With ``robust`` every feature's mean may move by an adjustment with a sparse prior
+(:mod:`hopperflow.fit.robust`), for data the model cannot make in full.
+
 Its calibration is checked by simulation (:mod:`hopperflow.fit.sbc`, ``benchmarks/sbc_infer.py``).
 """
 from __future__ import annotations
