@@ -809,3 +809,29 @@ def test_robust_prior_of_the_adjustments_integrates_to_one_and_is_laplace():
         laplace = 0.5 * np.exp(g / SCALE) if g < 0 else 1.0 - 0.5 * np.exp(-g / SCALE)
         assert cdf == pytest.approx(laplace, abs=1e-6)
     assert gamma_of_unit(unit_of_gamma(np.array([-7.0, 0.0, 3.0]))) == pytest.approx([-7.0, 0.0, 3.0])
+
+
+def test_cli_robust_with_refinement_and_the_default_refinement(cli_inputs, capsys):
+    """Data larger than the bank's datasets (300 flows against 200) refine by default, and the robust
+    likelihood runs through the refinement: its draws, adjustments and the recorded choice."""
+    import json
+
+    d = cli_inputs["dir"]
+    big = write_events(simulate(PRESET, 300, seed=32, t_max=120.0).events, d / "big.parquet")
+    base = ["infer", str(big), "--bank", str(cli_inputs["bank"]), "--prior", str(cli_inputs["prior"]), "--serial",
+            "--no-progress", "--no-ppc", "--steps", "200", "--local", "20"]
+    for name, extra in (("auto", []), ("robust-refined", ["--robust"])):
+        out = d / name
+        assert main(base + ["--out", str(out)] + extra) == 0, capsys.readouterr().err
+        s = json.loads((out / "summary.json").read_text())
+        assert s["stages"][0]["refine"] == {"run": True, "forced": False, "data_flows": s["n_flows"],
+                                            "bank_median_flows_per_point": 200}
+        assert [st["stage"] for st in s["stages"]] == ["bank", "local"] and s["n_simulations"] == 10 + 20
+        draws = pd.read_parquet(out / "draws.parquet")
+        assert np.all(np.isfinite(draws["log_likelihood"]))
+        if extra:
+            assert set(s["adjustments"]) == set(s["features"])
+    out = d / "forced-off"
+    assert main(base + ["--out", str(out), "--no-refine"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["stages"][0]["refine"]["run"] is False and s["stages"][0]["refine"]["forced"] is True

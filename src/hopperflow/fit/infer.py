@@ -294,8 +294,7 @@ def sample_posterior(obs: Observation, em, prior: Prior, *, n_walkers: int = 32,
     # likelihood's adjustments take a misfit up instead (and report it)
     misfit = _misfit(prior, em, obs, chain, logl) if check_prior and not robust else None
     if misfit:
-        raise ParameterError(f"the prior excludes the data: {misfit}; if the model cannot make some feature, "
-                             "--robust adjusts it")
+        raise ParameterError(f"the prior excludes the data: {misfit}")
     return chain, logl, {"acceptance": acc, "autocorr_steps": [float(t) for t in tau], "walkers": int(n_walkers)}
 
 
@@ -505,7 +504,7 @@ def infer(events, mass=None, *, prior: Prior | None = None, bank=None, definitio
         For tables that do not record theirs.
     refine : bool, optional
         Run the local refinement stage (module docstring, step 4).  Default: when the data have more
-        complete flows than each of the bank's datasets.  At the bank's size the amortised posterior
+        complete flows than the bank's datasets (their median).  At the bank's size the amortised posterior
         is the one whose calibration is measured (docs/inference.md, "Honesty, measured"); beyond it
         the bank's emulator error, not the data, would set the width.
     n_local : int
@@ -564,17 +563,30 @@ def infer(events, mass=None, *, prior: Prior | None = None, bank=None, definitio
     stages = [{"stage": "bank", "emulator_degree": em.degree, "points": bk.n_points,
                "flows_per_point": int(np.median(bk.n[:, 0]))}]
 
-    chain, logl, info = sample_posterior(obs, em, prior, n_walkers=n_walkers, n_steps=n_steps, seed=s_start,
-                                         check_prior=check_prior, robust=robust)
-    misfit = None if check_prior or robust else _misfit(prior, em, obs, chain, logl)
+    try:
+        chain, logl, info = sample_posterior(obs, em, prior, n_walkers=n_walkers, n_steps=n_steps, seed=s_start,
+                                             check_prior=check_prior, robust=robust)
+    except ParameterError as e:
+        if "prior excludes the data" not in str(e):
+            raise
+        raise ParameterError(f"{e}; if the model cannot make some feature, --robust adjusts it") from None
+    if robust:  # what the plain likelihood would say at the draws: a bound to widen is still worth a warning
+        pts = chain[..., :prior.dim]
+        plain = log_likelihood(em, obs, pts.reshape(-1, prior.dim)).reshape(pts.shape[:2])
+        misfit = _misfit(prior, em, obs, pts, plain)
+        misfit = misfit and f"without the adjustments, {misfit}"
+    else:
+        misfit = None if check_prior else _misfit(prior, em, obs, chain, logl)
     stages[-1].update(info)
     burn = int(0.4 * n_steps)
     method = ("emulated Gaussian synthetic likelihood of per-flow features (a polynomial emulator fitted to a "
               "simulation bank), sampled with emcee")
     flows_per_point = int(np.median(bk.n[:, 0]))
+    forced = refine is not None
     if refine is None:
         refine = obs.n_flows > flows_per_point
-    stages[-1]["refine"] = {"run": bool(refine), "data_flows": int(obs.n_flows), "bank_flows_per_point": flows_per_point}
+    stages[-1]["refine"] = {"run": bool(refine), "forced": forced, "data_flows": int(obs.n_flows),
+                            "bank_median_flows_per_point": flows_per_point}
     if refine:
         with tempfile.TemporaryDirectory(prefix="hopperflow-infer-") as tmp:
             chain, logl, info, n_new = _refine(prior, obs, em, chain, n_local=n_local, seed=s_local, seed_mcmc=s_b,
@@ -670,7 +682,7 @@ def _refine(prior, obs, em, chain, *, n_local, seed, seed_mcmc, n_walkers, n_ste
     from .robust import log_posterior_function
     from .simcache import SimTask, run_simulations
 
-    f = log_posterior_function(obs, prior.dim, robust)
+    f = log_posterior_function(obs, prior.dim, robust, scale_em=em)
     flat = chain.reshape(-1, chain.shape[-1])[:, :prior.dim]
     mu = flat.mean(axis=0)
     cov = np.cov(flat.T) + np.eye(prior.dim) * 1e-8

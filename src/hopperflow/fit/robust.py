@@ -62,20 +62,26 @@ def log_prior_unit(v: np.ndarray) -> np.ndarray:
     return np.sum(-np.abs(g) / SCALE - np.log(2.0 * SCALE) + np.log(np.pi * (1.0 + g**2)), axis=-1)
 
 
-def adjusted_log_likelihood(em, obs, u: np.ndarray, dim: int) -> np.ndarray:
+def adjusted_log_likelihood(em, obs, u: np.ndarray, dim: int, scale_em=None) -> np.ndarray:
     """The mean-adjusted synthetic log-likelihood at points ``u`` (n, dim + F): the first ``dim``
-    coordinates are the parameters' unit cube, the last F the adjustments' (one per feature of ``obs``)."""
+    coordinates are the parameters' unit cube, the last F the adjustments' (one per feature of ``obs``).
+
+    The adjustments are in standard deviations of ``scale_em``'s likelihood (default ``em``'s): the
+    refinement stage's local emulator measures them in the bank emulator's units, so that an
+    adjustment means one shift of the mean everywhere."""
     from .infer import gaussian_log_likelihood, likelihood_moments
 
     u = np.atleast_2d(u)
     m, c = likelihood_moments(em, obs, u[:, :dim])
-    sd = np.sqrt(np.maximum(np.diagonal(c, axis1=1, axis2=2), 0.0))
+    cs = c if scale_em is None or scale_em is em else likelihood_moments(scale_em, obs, u[:, :dim])[1]
+    sd = np.sqrt(np.maximum(np.diagonal(cs, axis1=1, axis2=2), 0.0))
     return gaussian_log_likelihood(obs.mean[None, :] - m - sd * gamma_of_unit(u[:, dim:]), c)
 
 
-def log_posterior_function(obs, dim: int, robust: bool):
+def log_posterior_function(obs, dim: int, robust: bool, scale_em=None):
     """``f(em, u)``: the log density the sampler follows in the unit cube (the prior's is flat there):
-    the synthetic log-likelihood, or with ``robust`` the adjusted one plus the adjustments' log prior."""
+    the synthetic log-likelihood, or with ``robust`` the adjusted one (adjustments in units of
+    ``scale_em``'s likelihood, default each call's ``em``) plus the adjustments' log prior."""
     from .infer import log_likelihood
 
     if not robust:
@@ -83,7 +89,7 @@ def log_posterior_function(obs, dim: int, robust: bool):
 
     def f(em, u):
         u = np.atleast_2d(u)
-        return adjusted_log_likelihood(em, obs, u, dim) + log_prior_unit(u[:, dim:])
+        return adjusted_log_likelihood(em, obs, u, dim, scale_em) + log_prior_unit(u[:, dim:])
     return f
 
 
