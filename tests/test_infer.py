@@ -279,7 +279,8 @@ def test_robust_likelihood_takes_up_a_feature_the_model_does_not_make(bank):
     feature of the clean data."""
     from hopperflow.fit.emulator import fit_emulator
     from hopperflow.fit.features import FEATURES
-    from hopperflow.fit.infer import Observation, likelihood_moments, sample_posterior
+    from hopperflow.fit.infer import Observation, sample_posterior
+    from hopperflow.fit.likelihood import likelihood_moments
     from hopperflow.fit.robust import adjustment_summary
 
     prior = bank.prior

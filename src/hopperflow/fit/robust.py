@@ -69,7 +69,7 @@ def adjusted_log_likelihood(em, obs, u: np.ndarray, dim: int, scale_em=None) -> 
     The adjustments are in standard deviations of ``scale_em``'s likelihood (default ``em``'s): the
     refinement stage's local emulator measures them in the bank emulator's units, so that an
     adjustment means one shift of the mean everywhere."""
-    from .infer import gaussian_log_likelihood, likelihood_moments
+    from .likelihood import gaussian_log_likelihood, likelihood_moments
 
     u = np.atleast_2d(u)
     m, c = likelihood_moments(em, obs, u[:, :dim])
@@ -82,7 +82,7 @@ def log_posterior_function(obs, dim: int, robust: bool, scale_em=None):
     """``f(em, u)``: the log density the sampler follows in the unit cube (the prior's is flat there):
     the synthetic log-likelihood, or with ``robust`` the adjusted one (adjustments in units of
     ``scale_em``'s likelihood, default each call's ``em``) plus the adjustments' log prior."""
-    from .infer import log_likelihood
+    from .likelihood import log_likelihood
 
     if not robust:
         return lambda em, u: log_likelihood(em, obs, u)
@@ -97,7 +97,7 @@ def start_adjustments(em, obs, u: np.ndarray, rng) -> np.ndarray:
     """Starting coordinates of the adjustments for walkers at parameter points ``u``: each feature's
     standardised residual there, times a uniform share, so that the walkers span no adjustment to
     the whole misfit."""
-    from .infer import likelihood_moments
+    from .likelihood import likelihood_moments
 
     m, c = likelihood_moments(em, obs, u)
     z = (obs.mean[None, :] - m) / np.sqrt(np.diagonal(c, axis1=1, axis2=2))
