@@ -136,6 +136,18 @@ def test_prior_excludes_the_data_with_a_bank(bank):
         sample_posterior(obs, em, narrow, n_steps=100)
 
 
+def _held_out(bank, n_out: int):
+    """The held-out bank datasets of the calibration tests: of one fixed draw of 100 points, the first
+    ``n_out``; the emulator fitted to all the others; and the generator after the draw."""
+    from hopperflow.fit.emulator import fit_emulator
+
+    rng = np.random.default_rng(2026)
+    test = rng.choice(bank.n_points, 100, replace=False)[:n_out]
+    train = np.setdiff1d(np.arange(bank.n_points), test)
+    em = fit_emulator(bank.prior.to_unit(bank.theta[train]), bank.mean[train], bank.cov[train], bank.n[train])
+    return rng, test, em
+
+
 #: Parameters whose simulation-based calibration meets the coverage target (90% intervals covering
 #: 85-95%; x0's come out conservative, 0.97 on these 100 datasets, so its bound is 0.99), and the
 #: others' floor: eps, r0, r1 and a, which the data constrain least, cover 0.80-0.86 (before the
@@ -152,16 +164,12 @@ def test_sbc_on_held_out_bank_datasets(bank):
     """Simulation-based calibration on 100 datasets the emulator never saw (5,000 flows each, drawn
     from the prior): every parameter's ranks uniform (chi-squared p > 0.01); the calibrated
     parameters' 90% intervals covering 85-95% of the truths (x0's up to 99%); the others' at least the floor."""
-    from hopperflow.fit.emulator import fit_emulator
     from hopperflow.fit.features import FEATURES
     from hopperflow.fit.infer import Observation
     from hopperflow.fit.sbc import _uniform_pvalue, ranks_and_coverage
 
     prior = bank.prior
-    rng = np.random.default_rng(2026)
-    test = rng.choice(bank.n_points, 100, replace=False)
-    train = np.setdiff1d(np.arange(bank.n_points), test)
-    em = fit_emulator(prior.to_unit(bank.theta[train]), bank.mean[train], bank.cov[train], bank.n[train])
+    rng, test, em = _held_out(bank, 100)
     observations = [Observation(FEATURES, bank.mean[j], bank.cov[j], bank.n[j].astype(float), bank.definition)
                     for j in test]
     ranks, inside = ranks_and_coverage(observations, bank.theta[test], em, prior, seeds=[100 + i for i in range(100)],
@@ -277,17 +285,13 @@ def test_robust_likelihood_takes_up_a_feature_the_model_does_not_make(bank):
     likelihood is dragged (truths leave their 90% intervals), the robust one flags that feature and
     it, keeps the truths about as well as the plain likelihood on the clean data, and rarely flags a
     feature of the clean data."""
-    from hopperflow.fit.emulator import fit_emulator
     from hopperflow.fit.features import FEATURES
     from hopperflow.fit.infer import Observation, sample_posterior
     from hopperflow.fit.likelihood import likelihood_moments
     from hopperflow.fit.robust import adjustment_summary
 
     prior = bank.prior
-    rng = np.random.default_rng(2026)
-    test = rng.choice(bank.n_points, 100, replace=False)[:4]
-    train = np.setdiff1d(np.arange(bank.n_points), test)
-    em = fit_emulator(prior.to_unit(bank.theta[train]), bank.mean[train], bank.cov[train], bank.n[train])
+    _, test, em = _held_out(bank, 4)
     k = FEATURES.index("short_pauses")
     misses = {"plain clean": 0, "plain shifted": 0, "robust clean": 0, "robust shifted": 0}
     false_flags = 0

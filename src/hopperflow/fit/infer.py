@@ -233,7 +233,7 @@ def sample_posterior(obs: Observation, em, prior: Prior, *, n_walkers: int = 32,
     thinned by half the largest autocorrelation time.  With ``robust`` the chain holds one more
     coordinate per feature, its mean adjustment (:mod:`hopperflow.fit.robust`), and ``logl`` is the
     adjusted log-likelihood."""
-    from .robust import log_posterior_function, log_prior_unit, start_adjustments
+    from .robust import likelihood_part, log_posterior_function, start_adjustments
 
     s_start, s_mcmc, s_adj = (int(x.generate_state(1)[0]) for x in np.random.SeedSequence(seed).spawn(3))
     f = log_posterior_function(obs, prior.dim, robust)
@@ -250,8 +250,7 @@ def sample_posterior(obs: Observation, em, prior: Prior, *, n_walkers: int = 32,
         start = np.column_stack([start, start_adjustments(em, obs, start, np.random.default_rng(s_adj))])
     chain, logl, acc, tau = _sample(lambda u: f(em, u), dim, start, n_walkers=n_walkers, n_steps=n_steps,
                                     burn=int(0.4 * n_steps), seed=s_mcmc)
-    if robust:
-        logl = logl - log_prior_unit(chain[..., prior.dim:])
+    logl = likelihood_part(logl, chain, prior.dim, robust)
     # at the posterior's best point: the best of the start is far from a sharp mode; the robust
     # likelihood's adjustments take a misfit up instead (and report it)
     misfit = _misfit(prior, em, obs, chain, logl) if check_prior and not robust else None
@@ -552,7 +551,7 @@ def infer(events, mass=None, *, prior: Prior | None = None, bank=None, definitio
     if refine:
         with tempfile.TemporaryDirectory(prefix="hopperflow-infer-") as tmp:
             chain, logl, info, n_new = _refine(prior, obs, em, chain, n_local=n_local, seed=s_local, seed_mcmc=s_b,
-                                               n_walkers=n_walkers, n_steps=n_steps, burn=burn, work=work or tmp,
+                                               n_steps=n_steps, burn=burn, work=work or tmp,
                                                scheduler=scheduler, n_workers=n_workers, serial=serial,
                                                progress=progress, robust=robust)
         stages.append(info)
@@ -638,10 +637,11 @@ class LocalEmulator:
         return self.inner.predict(0.5 + (np.atleast_2d(u) - self.mu) @ self.white.T)
 
 
-def _refine(prior, obs, em, chain, *, n_local, seed, seed_mcmc, n_walkers, n_steps, burn, work, scheduler,
+def _refine(prior, obs, em, chain, *, n_local, seed, seed_mcmc, n_steps, burn, work, scheduler,
             n_workers, serial, progress, robust=False):
-    """Simulate at the data's size around the first posterior, fit a local emulator, sample again."""
-    from .robust import log_posterior_function
+    """Simulate at the data's size around the first posterior, fit a local emulator, sample again
+    (with the first stage's walkers, from where they ended)."""
+    from .robust import likelihood_part, log_posterior_function
     from .simcache import SimTask, run_simulations
 
     f = log_posterior_function(obs, prior.dim, robust, scale_em=em)
@@ -679,10 +679,7 @@ def _refine(prior, obs, em, chain, *, n_local, seed, seed_mcmc, n_walkers, n_ste
                                       seed=seed_mcmc)
     d2 = chain2.reshape(-1, chain2.shape[-1])[:, :prior.dim] - mu
     inside = float(np.mean(np.einsum("ij,jk,ik->i", d2, prec, d2) <= limit))
-    if robust:
-        from .robust import log_prior_unit
-
-        logl2 = logl2 - log_prior_unit(chain2[..., prior.dim:])
+    logl2 = likelihood_part(logl2, chain2, prior.dim, robust)
     info = {"stage": "local", "simulations": n_local, "flows_per_simulation": n_flows, "emulator_degree": local.degree,
             "acceptance": acc, "autocorr_steps": [float(t) for t in tau], "share_inside_design": inside}
     return chain2, logl2, info, n_local

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["SCALE", "gamma_of_unit", "unit_of_gamma", "log_prior_unit", "adjusted_log_likelihood",
-           "log_posterior_function", "start_adjustments", "adjustment_summary"]
+           "log_posterior_function", "likelihood_part", "start_adjustments", "adjustment_summary"]
 
 #: The Laplace prior's scale of every adjustment, in standard deviations (Frazier & Drovandi's choice).
 SCALE: float = 0.5
@@ -60,6 +60,12 @@ def log_prior_unit(v: np.ndarray) -> np.ndarray:
     """
     g = gamma_of_unit(v)
     return np.sum(-np.abs(g) / SCALE - np.log(2.0 * SCALE) + np.log(np.pi * (1.0 + g**2)), axis=-1)
+
+
+def likelihood_part(logl: np.ndarray, chain: np.ndarray, dim: int, robust: bool) -> np.ndarray:
+    """The log-likelihood of a chain whose log density ``logl`` the sampler followed: with ``robust``
+    less the adjustments' log prior (coordinates ``dim`` on), else ``logl`` itself."""
+    return logl - log_prior_unit(chain[..., dim:]) if robust else logl
 
 
 def adjusted_log_likelihood(em, obs, u: np.ndarray, dim: int, scale_em=None) -> np.ndarray:
