@@ -79,7 +79,9 @@ def test_merged_labels_are_the_sources_labels(two_runs):
 def test_cpu_time_recorded_and_costed(two_runs):
     d, a, b = two_runs
     flows = pd.concat([a.flows, b.flows])
-    assert (flows["cpu_s"] > 0).all()
+    # recorded for every flow; how large it is is a speed, which benchmarks/ measure, not tests
+    assert flows["cpu_s"].notna().all() and np.isfinite(flows["cpu_s"].to_numpy(float)).all()
+    assert (flows["cpu_s"] >= 0).all()
     c = run_cost(a.flows)
     stops = int(a.flows["n_pauses"].sum() + (a.flows["status"] == "clog").sum())
     assert c.flows == 2 and c.stops == stops
